@@ -1,0 +1,78 @@
+"""Atomic file and folder writes: write beside the target, then ``os.replace``.
+
+A reader never sees a half-written file, and a failed write (disk full, permission)
+leaves nothing behind and raises WriteError naming the path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+from ..errors import WriteError
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it replaces ``path``."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+    except OSError as e:
+        raise WriteError(f"cannot write here ({e.strerror})", path=path) from None
+    tmp = Path(name)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise WriteError(f"cannot write ({e.strerror})", path=path) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | os.PathLike, *, overwrite: bool = False) -> Iterator[Path]:
+    """Yield an empty staging folder beside ``path``; on success it becomes ``path``.
+
+    An existing ``path`` is refused unless ``overwrite``; then it is replaced only once the
+    new folder is complete, so a failure keeps the old one.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise WriteError("already exists (pass --overwrite to replace it)", path=path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".staging", dir=path.parent))
+    except OSError as e:
+        raise WriteError(f"cannot write here ({e.strerror})", path=path) from None
+    try:
+        yield stage
+        if path.exists():
+            old = path.with_name(f".{path.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(path, old)
+            os.replace(stage, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(stage, path)
+    except OSError as e:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise WriteError(f"cannot write ({e.strerror})", path=path) from None
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise

@@ -1,0 +1,220 @@
+"""Wavefront OBJ reading and writing that keeps quads, vertex order and per-corner UVs.
+
+Polygons are stored padded: ``polys`` is (F, 4) int64 with -1 in the last column of a
+triangle, so quads and triangles can be mixed; ``poly_uvs`` indexes ``uvs`` the same way.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import BadInputError, MissingInputError
+from .atomic import atomic_write_bytes
+
+
+@dataclass(frozen=True)
+class PolyMesh:
+    """A polygon mesh as read from or written to OBJ.
+
+    verts:    (V, 3) float64, in the file's units (mm for facegen's files)
+    polys:    (F, 4) int64 vertex indices, -1 pads triangles
+    uvs:      (T, 2) float64 texture coordinates, or None
+    poly_uvs: (F, 4) int64 indices into ``uvs`` (-1 pads), or None
+    groups:   optional (name, first_poly) pairs for ``g`` statements, in order
+    """
+
+    verts: np.ndarray
+    polys: np.ndarray
+    uvs: np.ndarray | None = None
+    poly_uvs: np.ndarray | None = None
+    groups: tuple[tuple[str, int], ...] = ()
+
+    @property
+    def corner_counts(self) -> np.ndarray:
+        return (self.polys >= 0).sum(axis=1)
+
+
+def triangulate(polys: np.ndarray) -> np.ndarray:
+    """Split padded polygons into triangles: quad (a, b, c, d) -> (a, b, c), (a, c, d).
+
+    polys: (F, 4) int, -1 pads triangles. Returns (T, 3) int64, quads' two triangles adjacent.
+    """
+    polys = np.asarray(polys)
+    is_quad = polys[:, 3] >= 0
+    first = polys[:, [0, 1, 2]]
+    second = polys[is_quad][:, [0, 2, 3]]
+    # Interleave so triangle order follows polygon order.
+    out = np.empty((len(polys) + len(second), 3), dtype=np.int64)
+    slot = np.arange(len(polys)) + np.concatenate([[0], np.cumsum(is_quad)[:-1]])
+    out[slot] = first
+    out[slot[is_quad] + 1] = second
+    return out
+
+
+def read_obj_vertices(path: str | os.PathLike, count: int | None = None) -> np.ndarray:
+    """Only the ``v`` lines of an OBJ (fast path for the kit's 100 identity files).
+
+    Returns (V, 3) float64 (the first ``count`` vertices when given).
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise MissingInputError("file not found", path=path) from None
+    rows = [ln[2:] for ln in data.split(b"\n") if ln.startswith(b"v ")]
+    if count is not None:
+        if len(rows) < count:
+            raise BadInputError(f"has {len(rows)} vertices, expected at least {count}", path=path)
+        rows = rows[:count]
+    try:
+        arr = np.array(b" ".join(rows).split(), dtype=np.float64)
+    except ValueError:
+        raise BadInputError("a 'v' line is not three numbers", path=path) from None
+    if arr.size != 3 * len(rows):
+        raise BadInputError("a 'v' line does not have exactly three coordinates", path=path)
+    return arr.reshape(-1, 3)
+
+
+def read_obj(path: str | os.PathLike) -> PolyMesh:
+    """Read an OBJ keeping vertex order, quads and per-corner UVs. Normals are ignored.
+
+    Raises BadInputError naming the file and line for anything it cannot read.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except FileNotFoundError:
+        raise MissingInputError("file not found", path=path) from None
+    except IsADirectoryError:
+        raise BadInputError("is a folder, expected an OBJ file", path=path) from None
+    verts: list[str] = []
+    uvs: list[str] = []
+    polys: list[list[int]] = []
+    poly_uvs: list[list[int]] = []
+    groups: list[tuple[str, int]] = []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if not line or line[0] == "#":
+            continue
+        tag, _, rest = line.partition(" ")
+        if tag == "v":
+            verts.append(rest)
+        elif tag == "vt":
+            uvs.append(rest)
+        elif tag == "f":
+            corners = rest.split()
+            if not 3 <= len(corners) <= 4:
+                raise BadInputError(
+                    f"line {lineno}: a polygon with {len(corners)} corners (only triangles and quads are supported)",
+                    path=path,
+                )
+            vi, ti = [], []
+            try:
+                for c in corners:
+                    parts = c.split("/")
+                    vi.append(_obj_index(int(parts[0]), len(verts)))
+                    ti.append(_obj_index(int(parts[1]), len(uvs)) if len(parts) > 1 and parts[1] else -1)
+            except ValueError:
+                raise BadInputError(f"line {lineno}: cannot read polygon '{rest.strip()}'", path=path) from None
+            pad = 4 - len(corners)
+            polys.append(vi + [-1] * pad)
+            poly_uvs.append(ti + [-1] * pad)
+        elif tag in ("g", "o"):
+            groups.append((rest.strip(), len(polys)))
+    if not verts:
+        raise BadInputError("no vertices ('v' lines) found", path=path)
+    v = _parse_floats(verts, 3, path, "v")
+    if not np.all(np.isfinite(v)):
+        bad = int(np.nonzero(~np.isfinite(v).all(axis=1))[0][0])
+        raise BadInputError(f"vertex {bad} is not finite (NaN or inf)", path=path)
+    p = np.array(polys, dtype=np.int64).reshape(-1, 4)
+    if p.size and (p.max() >= len(v) or p[p >= 0].min() < 0):
+        raise BadInputError("a polygon refers to a vertex that does not exist", path=path)
+    pu = np.array(poly_uvs, dtype=np.int64).reshape(-1, 4)
+    uv = _parse_floats(uvs, 2, path, "vt") if uvs else None
+    has_uv = uv is not None and bool(np.all((pu >= 0) == (p >= 0)))
+    if uv is not None and pu.size and pu.max() >= len(uv):
+        raise BadInputError("a polygon refers to a texture coordinate that does not exist", path=path)
+    return PolyMesh(
+        verts=v,
+        polys=p,
+        uvs=uv if has_uv else None,
+        poly_uvs=pu if has_uv else None,
+        groups=tuple(groups),
+    )
+
+
+def _obj_index(i: int, n: int) -> int:
+    # OBJ indices are 1-based; negative ones count back from the last element read.
+    return i - 1 if i > 0 else n + i
+
+
+def _parse_floats(rows: list[str], width: int, path: Path, tag: str) -> np.ndarray:
+    # 'vt' may carry an optional third coordinate; keep the first ``width`` columns.
+    try:
+        split = [r.split() for r in rows]
+        if any(len(s) < width for s in split):
+            raise ValueError
+        return np.array([s[:width] for s in split], dtype=np.float64)
+    except ValueError:
+        raise BadInputError(f"a '{tag}' line does not hold {width} numbers", path=path) from None
+
+
+def obj_bytes(mesh: PolyMesh, *, header: str = "", mtl_name: str | None = None, material: str | None = None) -> bytes:
+    """Serialize a mesh to OBJ text (1-based, ``f v/vt`` when UVs are present).
+
+    Positions are written with 6 decimals (well below 1 micrometre in mm).
+    """
+    buf = io.StringIO()
+    for line in header.splitlines():
+        buf.write(f"# {line}\n" if line else "#\n")
+    if mtl_name:
+        buf.write(f"mtllib {mtl_name}\n")
+    np.savetxt(buf, mesh.verts, fmt="v %.6f %.6f %.6f")
+    if mesh.uvs is not None:
+        np.savetxt(buf, mesh.uvs, fmt="vt %.6f %.6f")
+    group_starts = dict((first, name) for name, first in mesh.groups)
+    if material and not group_starts:
+        buf.write(f"usemtl {material}\n")
+    polys = mesh.polys + 1
+    corner_uvs = mesh.poly_uvs + 1 if mesh.poly_uvs is not None else None
+    lines = []
+    for i, poly in enumerate(polys):
+        if i in group_starts:
+            lines.append(f"g {group_starts[i]}\n")
+            if material:
+                lines.append(f"usemtl {material}\n")
+        n = 4 if poly[3] > 0 else 3
+        if corner_uvs is None:
+            lines.append("f " + " ".join(str(x) for x in poly[:n]) + "\n")
+        else:
+            lines.append("f " + " ".join(f"{a}/{b}" for a, b in zip(poly[:n], corner_uvs[i][:n])) + "\n")
+    buf.write("".join(lines))
+    return buf.getvalue().encode("utf-8")
+
+
+def mtl_bytes(material: str, texture: str | None = None) -> bytes:
+    """A minimal MTL with one diffuse material, optionally textured."""
+    lines = [f"newmtl {material}", "Ka 0 0 0", "Kd 0.8 0.8 0.8", "Ks 0 0 0", "d 1", "illum 1"]
+    if texture:
+        lines.append(f"map_Kd {texture}")
+    return ("\n".join(lines) + "\n").encode("utf-8")
+
+
+def write_obj(
+    path: str | os.PathLike,
+    mesh: PolyMesh,
+    *,
+    header: str = "",
+    material: str = "skin",
+    texture: str | None = None,
+) -> None:
+    """Write ``path`` (.obj) and a sibling .mtl atomically; the OBJ is written last."""
+    path = Path(path)
+    mtl_path = path.with_suffix(".mtl")
+    atomic_write_bytes(mtl_path, mtl_bytes(material, texture))
+    atomic_write_bytes(path, obj_bytes(mesh, header=header, mtl_name=mtl_path.name, material=material))

@@ -1,0 +1,192 @@
+"""Headless pictures of meshes: moderngl on an EGL context (Mesa llvmpipe on the CPU).
+
+Used for the part picture, heat maps and thumbnails. Orthographic cameras in template axes
+(+y up, +z forward, +x toward the subject's left), so "front" looks down -z.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+VIEWS = {
+    # name: (azimuth about +y in degrees, elevation in degrees); 0 = looking at the face.
+    "front": (0.0, 0.0),
+    "side": (90.0, 0.0),  # the subject's left profile (camera on +x)
+    "right": (-90.0, 0.0),
+    "three_quarter": (35.0, 8.0),
+}
+
+_VERTEX_SHADER = """
+#version 330
+uniform mat4 mvp;
+uniform mat3 rot;
+in vec3 in_pos;
+in vec3 in_normal;
+in vec3 in_color;
+out vec3 v_normal;
+out vec3 v_color;
+void main() {
+    gl_Position = mvp * vec4(in_pos, 1.0);
+    v_normal = rot * in_normal;
+    v_color = in_color;
+}
+"""
+
+_FRAGMENT_SHADER = """
+#version 330
+in vec3 v_normal;
+in vec3 v_color;
+out vec4 f_color;
+void main() {
+    vec3 n = normalize(v_normal);
+    if (!gl_FrontFacing) n = -n;
+    vec3 key = normalize(vec3(0.35, 0.45, 1.0));
+    vec3 fill = normalize(vec3(-0.6, 0.1, 0.5));
+    float light = 0.28 + 0.62 * max(dot(n, key), 0.0) + 0.18 * max(dot(n, fill), 0.0);
+    f_color = vec4(v_color * light, 1.0);
+}
+"""
+
+
+@dataclass(frozen=True)
+class Camera:
+    view: str = "front"
+    width: int = 512
+    height: int = 512
+    margin: float = 0.06  # fraction of the frame left empty around the mesh
+
+
+@functools.lru_cache(maxsize=1)
+def _context():
+    import moderngl
+
+    try:
+        ctx = moderngl.create_standalone_context(backend="egl")
+    except Exception as e:  # pragma: no cover - depends on the machine's GL stack
+        raise RuntimeError(
+            "headless rendering needs EGL (Debian packages libegl1 libegl-mesa0 libgl1-mesa-dri): " + str(e)
+        ) from e
+    prog = ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
+    return ctx, prog
+
+
+def vertex_normals(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals. verts (V, 3), tris (T, 3) -> (V, 3) float32."""
+    v = np.asarray(verts, dtype=np.float64)
+    fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, tris[:, k], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return (n / np.where(length > 0, length, 1.0)).astype(np.float32)
+
+
+def _rotation(view: str) -> np.ndarray:
+    if view not in VIEWS:
+        raise ValueError(f"unknown view '{view}', expected one of {sorted(VIEWS)}")
+    az, el = np.radians(VIEWS[view])
+    # Turn the mesh by -azimuth about y, then tilt by elevation about x.
+    ry = np.array([[np.cos(az), 0, -np.sin(az)], [0, 1, 0], [np.sin(az), 0, np.cos(az)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(el), -np.sin(el)], [0, np.sin(el), np.cos(el)]])
+    return rx @ ry
+
+
+def render(
+    verts: np.ndarray,
+    tris: np.ndarray,
+    colors: np.ndarray | None = None,
+    camera: Camera = Camera(),
+    background: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    bounds: np.ndarray | None = None,
+) -> np.ndarray:
+    """Render a lit, vertex-coloured mesh.
+
+    verts:  (V, 3) positions (mm, template axes)
+    tris:   (T, 3) triangle vertex indices
+    colors: (V, 3) linear RGB in [0, 1] per vertex, or None for light grey
+    bounds: optional (2, 3) box to frame instead of the mesh's own (keeps scale across pictures)
+    Returns (height, width, 3) uint8, row 0 at the top.
+    """
+    ctx, prog = _context()
+    verts = np.asarray(verts, dtype=np.float64)
+    tris = np.asarray(tris, dtype=np.int32)
+    if colors is None:
+        colors = np.full((len(verts), 3), 0.78)
+    rot = _rotation(camera.view)
+    box = np.asarray(bounds) if bounds is not None else np.stack([verts.min(0), verts.max(0)])
+    corners = np.array([[box[i, 0], box[j, 1], box[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    rc = corners @ rot.T
+    lo, hi = rc.min(0), rc.max(0)
+    center = (lo + hi) / 2
+    aspect = camera.width / camera.height
+    half = max((hi[0] - lo[0]) / 2 / aspect, (hi[1] - lo[1]) / 2) / (1 - 2 * camera.margin)
+    depth = max(hi[2] - lo[2], 1e-6)
+    proj = np.diag([1 / (half * aspect), 1 / half, -2 / (depth * 1.2), 1.0])
+    view = np.eye(4)
+    view[:3, :3] = rot
+    view[:3, 3] = -center
+    mvp = (proj @ view).astype(np.float32)
+
+    normals = vertex_normals(verts, tris)
+    data = np.hstack([verts.astype(np.float32), normals, np.asarray(colors, dtype=np.float32)])
+    vbo = ctx.buffer(data.tobytes())
+    ibo = ctx.buffer(tris.tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f", "in_pos", "in_normal", "in_color")], ibo)
+    fbo = ctx.simple_framebuffer((camera.width, camera.height), components=3, samples=4)
+    resolve = ctx.simple_framebuffer((camera.width, camera.height), components=3)
+    try:
+        fbo.use()
+        ctx.enable(ctx.DEPTH_TEST)
+        fbo.clear(*background, 1.0)
+        prog["mvp"].write(mvp.T.tobytes())
+        prog["rot"].write(rot.astype(np.float32).T.tobytes())
+        vao.render()
+        ctx.copy_framebuffer(resolve, fbo)
+        raw = resolve.read(components=3, alignment=1)
+    finally:
+        for obj in (vao, vbo, ibo, fbo, resolve):
+            obj.release()
+    img = np.frombuffer(raw, dtype=np.uint8).reshape(camera.height, camera.width, 3)
+    return np.ascontiguousarray(img[::-1])
+
+
+def side_by_side(images: list[np.ndarray], gap: int = 8, background: int = 255) -> np.ndarray:
+    """Place (H, W, 3) uint8 images of equal height in a row."""
+    h = max(im.shape[0] for im in images)
+    parts = []
+    for i, im in enumerate(images):
+        if i:
+            parts.append(np.full((h, gap, 3), background, np.uint8))
+        parts.append(im)
+    return np.concatenate(parts, axis=1)
+
+
+def write_png(path, image: np.ndarray) -> None:
+    """Write an (H, W, 3|4) uint8 image as PNG atomically (OpenImageIO)."""
+    from .io.images import write_image
+
+    write_image(path, image)
+
+
+def draw_text(image: np.ndarray, text: str, x: int, y: int, size: int = 18, color=(0.1, 0.1, 0.1)) -> np.ndarray:
+    """Return a copy of an (H, W, 3) uint8 image with ``text`` drawn at (x, y) (baseline, top-left origin)."""
+    import OpenImageIO as oiio
+
+    buf = oiio.ImageBuf(np.ascontiguousarray(image))
+    oiio.ImageBufAlgo.render_text(buf, int(x), int(y), text, int(size), "", tuple(float(c) for c in color))
+    return np.asarray(buf.get_pixels(oiio.UINT8)).reshape(image.shape)
+
+
+def swatch_legend(names: list[str], colors: np.ndarray, height: int, width: int = 200, size: int = 20) -> np.ndarray:
+    """A white column with a coloured square and a name per entry. colors (N, 3) in [0, 1]."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    step = size + 14
+    top = max((height - step * len(names)) // 2, 0)
+    for i, (name, c) in enumerate(zip(names, colors)):
+        y = top + i * step
+        img[y : y + size, 10 : 10 + size] = (np.asarray(c) * 255).astype(np.uint8)
+        img = draw_text(img, name, 10 + size + 10, y + size - 3, size)
+    return img
