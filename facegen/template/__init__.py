@@ -237,3 +237,41 @@ def _studio_template(mesh_path: Path, parts_path: Path | None, landmarks_path: P
 
 
 __all__ = ["Template", "load_template", "mirror_map", "adjacency", "ICT_NAME"]
+
+
+def poly_parts(template: Template) -> np.ndarray:
+    """(F,) part id of each polygon: the part most of its corners are in (lowest id on a tie)."""
+    ids = np.where(template.polys >= 0, template.part_ids[template.polys], -1)
+    counts = np.stack([(ids == k).sum(1) for k in range(len(template.parts.names))], 1)
+    return counts.argmax(1)
+
+
+def summary(template: Template) -> dict:
+    """A JSON-friendly description: sizes, UV tiles, parts, landmarks, symmetry, hash."""
+    pp = poly_parts(template)
+    n_corners = (template.polys >= 0).sum(1)
+    tiles = sorted({int(np.floor(u)) for u in template.uvs[:, 0]})
+    return {
+        "name": template.name,
+        "hash": template.hash,
+        "vertices": template.n_verts,
+        "polygons": int(len(template.polys)),
+        "quads": int((n_corners == 4).sum()),
+        "triangles": int((n_corners == 3).sum()),
+        "triangulated": int(len(template.tris)),
+        "uv_tiles": [1001 + t for t in tiles],
+        "units": "mm",
+        "axes": "+y up, +z forward, +x subject's left",
+        "bounds_mm": np.round(np.stack([template.verts.min(0), template.verts.max(0)]), 1).tolist(),
+        "symmetric": template.mirror is not None,
+        "midplane_vertices": int((template.mirror == np.arange(template.n_verts)).sum()) if template.mirror is not None else 0,
+        "parts": [
+            {"name": n, "paired": template.parts.paired[k], "vertices": int((template.part_ids == k).sum()),
+             "polygons": int((pp == k).sum())}
+            for k, n in enumerate(template.parts.names)
+        ],
+        "landmarks": [
+            {"name": n, "vertex": v, "part": template.parts.names[template.part_ids[v]]}
+            for n, v in template.landmarks.items()
+        ],
+    }

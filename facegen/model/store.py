@@ -1,0 +1,60 @@
+"""Where models live, and which are installed.
+
+A model is a folder with ``config.json`` and ``weights.safetensors`` (docs/models.md). Folders
+are searched in ``$FACEGEN_MODELS`` (colon-separated), then ``./models``, then the ``models/``
+folder shipped beside the facegen package.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+SHIPPED = Path(__file__).resolve().parents[2] / "models"
+
+
+def model_dirs() -> list[Path]:
+    dirs = [Path(p) for p in os.environ.get("FACEGEN_MODELS", "").split(os.pathsep) if p]
+    dirs += [Path.cwd() / "models", SHIPPED]
+    seen, out = set(), []
+    for d in dirs:
+        r = d.resolve()
+        if r not in seen:
+            seen.add(r)
+            out.append(r)
+    return out
+
+
+@dataclass(frozen=True)
+class InstalledModel:
+    name: str
+    path: Path
+    kind: str
+    template_hash: str | None
+    metrics: dict
+
+
+def installed_models() -> list[InstalledModel]:
+    """Every model folder found, first occurrence of each name."""
+    found: dict[str, InstalledModel] = {}
+    for d in model_dirs():
+        if not d.is_dir():
+            continue
+        for cfg in sorted(d.glob("*/config.json")):
+            name = cfg.parent.name
+            if name in found:
+                continue
+            try:
+                meta = json.loads(cfg.read_text())
+            except (OSError, json.JSONDecodeError):
+                meta = {"kind": "unreadable config.json"}
+            found[name] = InstalledModel(
+                name=name,
+                path=cfg.parent,
+                kind=str(meta.get("kind", "?")),
+                template_hash=meta.get("template", {}).get("hash") if isinstance(meta.get("template"), dict) else None,
+                metrics=meta.get("metrics", {}) if isinstance(meta.get("metrics"), dict) else {},
+            )
+    return list(found.values())
