@@ -148,3 +148,22 @@ def test_studio_template_from_obj(tmp_path):
     assert t.vertex("tip") == 14 and t.parts.names == ("middle", "sides")
     with pytest.raises(BadInputError, match="unknown landmark 'nose'"):
         t.vertex("nose")
+
+
+def test_parts_picture_shows_the_parts_where_they_are(template):
+    from facegen.render import Camera, render
+    from facegen.template.picture import PART_COLORS, parts_picture
+
+    img = parts_picture(template, size=300)
+    assert img.shape[0] == 300 and img.dtype == np.uint8
+    # Front view alone: the pixel where the nose tip projects is nose-coloured (hue, not shade).
+    front = render(template.verts, template.tris, PART_COLORS[template.part_ids], Camera(width=300, height=300))
+    lo, hi = template.verts.min(0), template.verts.max(0)
+    half = max(hi[0] - lo[0], hi[1] - lo[1]) / 2 / (1 - 2 * 0.06)
+    cx, cy = (lo[:2] + hi[:2]) / 2
+    tip = template.verts[template.landmarks["nose_tip"]]
+    col = int(round((tip[0] - cx) / half * 150 + 150))
+    row = int(round(150 - (tip[1] - cy) / half * 150))
+    pixel = front[row, col].astype(float)
+    ratios = {name: np.abs(pixel / pixel.sum() - c / c.sum()).sum() for name, c in zip(template.parts.names, PART_COLORS)}
+    assert min(ratios, key=ratios.get) == "nose"

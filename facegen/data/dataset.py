@@ -58,6 +58,7 @@ class Dataset:
                 mesh=folder / info["files"]["mesh"],
                 parts=folder / info["files"]["parts"],
                 landmarks=folder / info["files"]["landmarks"] if info["files"].get("landmarks") else None,
+                units=info.get("units", "mm"),
             )
         else:
             t = load_template(src)

@@ -125,9 +125,9 @@ def symmetrize(verts: np.ndarray, mirror: np.ndarray) -> np.ndarray:
     return 0.5 * (verts + verts[mirror] * np.array([-1.0, 1.0, 1.0]))
 
 
-def content_hash(name: str, verts, polys, uvs, poly_uvs, parts: Parts, mirror, landmarks) -> str:
+def content_hash(verts, polys, uvs, poly_uvs, parts: Parts, mirror, landmarks) -> str:
+    """What the mesh is, not what it is called: a renamed copy keeps its hash."""
     h = hashlib.sha256()
-    h.update(name.encode())
     # Positions at 0.1 micrometre so the hash does not depend on the last float bit.
     h.update(np.round(np.asarray(verts, dtype=np.float64), 4).astype("<f8").tobytes())
     for arr in (polys, poly_uvs, parts.part_ids):
@@ -143,7 +143,7 @@ def _assemble(name, verts, polys, uvs, poly_uvs, parts, landmarks) -> Template:
     mirror, _ = mirror_map(verts)
     if mirror is not None:
         verts = symmetrize(verts, mirror)
-    digest = content_hash(name, verts, polys, uvs, poly_uvs, parts, mirror, landmarks)
+    digest = content_hash(verts, polys, uvs, poly_uvs, parts, mirror, landmarks)
     return Template(
         name=name,
         verts=verts,
