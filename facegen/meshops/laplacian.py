@@ -19,7 +19,7 @@ from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 # lambda_max is rounded up to this grid so that last-bit differences of the eigensolver
 # (thread counts, BLAS builds) do not change the stored matrix, and so that the scaled
 # spectrum stays inside [-1, 1] even though a Ritz value slightly underestimates the truth.
-LAMBDA_GRID = 1e-6
+LAMBDA_STEPS = 1_000_000  # lambda_max is a multiple of 1 / LAMBDA_STEPS
 LAMBDA_BOUND = 2.0  # the normalized Laplacian's spectrum never exceeds 2
 
 
@@ -64,7 +64,7 @@ def normalized_laplacian(adjacency: sp.spmatrix) -> sp.csr_matrix:
 
 
 def largest_eigenvalue(laplacian: sp.spmatrix) -> float:
-    """The largest eigenvalue of a normalized Laplacian (n, n), rounded up to LAMBDA_GRID.
+    """The largest eigenvalue of a normalized Laplacian (n, n), rounded up to a multiple of 1e-6.
 
     Computed with ARPACK (``eigsh``, which='LA') from a fixed start vector, so it is
     reproducible. Capped at 2 (the true bound); if ARPACK does not converge, or the graph
@@ -82,8 +82,8 @@ def largest_eigenvalue(laplacian: sp.spmatrix) -> float:
                                 return_eigenvectors=False)[0])
         except ArpackNoConvergence:
             return LAMBDA_BOUND
-    rounded = math.ceil(value / LAMBDA_GRID) * LAMBDA_GRID
-    return float(min(max(rounded, LAMBDA_GRID), LAMBDA_BOUND))
+    rounded = math.ceil(value * LAMBDA_STEPS) / LAMBDA_STEPS
+    return float(min(max(rounded, 1.0 / LAMBDA_STEPS), LAMBDA_BOUND))
 
 
 def scaled_laplacian(adjacency: sp.spmatrix) -> tuple[sp.csr_matrix, float]:

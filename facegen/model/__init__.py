@@ -1,0 +1,1 @@
+"""The part-based graph VAE: Chebyshev convolutions, sampling layers, checkpoints."""

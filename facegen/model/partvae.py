@@ -1,0 +1,189 @@
+"""The part-based graph VAE of thesis section 2.3, and the CoMA-style global baseline.
+
+Part encoder (one per face part, on that part's sub-mesh):
+    Cheb(3 -> 16) . ELU . down x2 . Cheb(16 -> 32) . ELU . down x2 . flatten . FC -> mu, logvar (8 each)
+Decoder (one, on the whole template):
+    FC(z -> n_2 x 32) . ELU . Cheb(32 -> 32) . ELU . up x2 . Cheb(32 -> 16) . ELU . up x2 . Cheb(16 -> 3)
+z is the concatenation of the parts' 8-dim sub-latents in the parts file's order. The global
+variant (kind "global") replaces the part encoders by one encoder of the same shape on the
+whole mesh with the same latent size, as in CoMA (Ranjan et al. 2018).
+
+Normalization: the network sees (x - mean face) / std, where mean face (V, 3) and std (one
+scalar over all coordinates, mm) come from the training split. Inputs and outputs of
+``encode`` / ``decode`` are in mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..meshops.hierarchy import Hierarchy
+from .chebconv import ChebConv, SparseOperator
+
+LOGVAR_RANGE = (-8.0, 4.0)  # clamped: an early exp(logvar) blow-up made the KL term diverge
+
+
+@dataclass(frozen=True)
+class ShapeModelConfig:
+    """Architecture; everything needed, with the template, to rebuild the network."""
+
+    kind: str = "part"  # "part" (thesis) or "global" (CoMA-style baseline)
+    part_names: tuple[str, ...] = ()
+    latent_per_part: int = 8
+    encoder_channels: tuple[int, ...] = (16, 32)
+    decoder_channels: tuple[int, ...] = (32, 16)
+    K: int = 6
+    factors: tuple[float, ...] = (2.0, 2.0)
+
+    @property
+    def latent_size(self) -> int:
+        return self.latent_per_part * len(self.part_names)
+
+    def part_slices(self) -> list[slice]:
+        d = self.latent_per_part
+        return [slice(i * d, (i + 1) * d) for i in range(len(self.part_names))]
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ShapeModelConfig":
+        known = {f for f in cls.__dataclass_fields__}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown architecture key '{sorted(unknown)[0]}'")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+class MeshEncoder(nn.Module):
+    """Chebyshev convolutions with down-sampling on one (sub-)mesh, then FC to mu / logvar.
+
+    forward: x (B, n_0, 3) normalized -> mu, logvar (B, latent).
+    """
+
+    def __init__(self, hierarchy: Hierarchy, channels: tuple[int, ...], K: int, latent: int):
+        super().__init__()
+        if len(channels) != len(hierarchy.down):
+            raise ValueError(f"{len(channels)} encoder convolutions need {len(channels)} down-sampling steps")
+        convs, downs = [], []
+        c_in = 3
+        for level, c_out in enumerate(channels):
+            convs.append(ChebConv(c_in, c_out, K, hierarchy.levels[level].laplacian))
+            downs.append(SparseOperator(hierarchy.down[level]))
+            c_in = c_out
+        self.convs = nn.ModuleList(convs)
+        self.downs = nn.ModuleList(downs)
+        flat = hierarchy.sizes[-1] * channels[-1]
+        self.fc_mu = nn.Linear(flat, latent)
+        self.fc_logvar = nn.Linear(flat, latent)
+        # Start with small posterior variances so the KL term does not swamp the first steps.
+        nn.init.zeros_(self.fc_logvar.weight)
+        nn.init.constant_(self.fc_logvar.bias, -4.0)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        for conv, down in zip(self.convs, self.downs):
+            x = down(nn.functional.elu(conv(x)))
+        flat = x.reshape(x.shape[0], -1)
+        return self.fc_mu(flat), self.fc_logvar(flat).clamp(*LOGVAR_RANGE)
+
+
+class MeshDecoder(nn.Module):
+    """z (B, latent) -> (B, n_0, 3) normalized positions on the whole template."""
+
+    def __init__(self, hierarchy: Hierarchy, channels: tuple[int, ...], K: int, latent: int):
+        super().__init__()
+        n_levels = len(hierarchy.levels)
+        if len(channels) != n_levels - 1:
+            raise ValueError(f"{len(channels)} decoder channels for {n_levels - 1} up-sampling steps")
+        self.coarse = (hierarchy.sizes[-1], channels[0])
+        self.fc = nn.Linear(latent, hierarchy.sizes[-1] * channels[0])
+        convs, ups = [], []
+        c_in = channels[0]
+        # Coarsest level first: Cheb(c0 -> c0), up, Cheb(c0 -> c1), up, ..., Cheb(c_last -> 3).
+        outs = list(channels) + [3]
+        for step in range(n_levels):
+            level = n_levels - 1 - step
+            convs.append(ChebConv(c_in, outs[step], K, hierarchy.levels[level].laplacian))
+            c_in = outs[step]
+            if level > 0:
+                ups.append(SparseOperator(hierarchy.up[level - 1]))
+        self.convs = nn.ModuleList(convs)
+        self.ups = nn.ModuleList(ups)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = nn.functional.elu(self.fc(z)).view(z.shape[0], *self.coarse)
+        for i, conv in enumerate(self.convs):
+            x = conv(x)
+            if i < len(self.ups):
+                x = self.ups[i](nn.functional.elu(x))
+        return x
+
+
+class ShapeVAE(nn.Module):
+    """The part-based graph VAE (or its global baseline), with its normalization as buffers.
+
+    whole: hierarchy of the whole template; parts: name -> hierarchy of that part's sub-mesh
+    (ignored by the global variant). mean_face (V, 3) mm and std (mm) normalize the data.
+    """
+
+    def __init__(self, config: ShapeModelConfig, whole: Hierarchy, parts: dict[str, Hierarchy],
+                 mean_face: np.ndarray, std: float):
+        super().__init__()
+        self.config = config
+        d = config.latent_per_part
+        if config.kind == "part":
+            self.encoders = nn.ModuleList(
+                [MeshEncoder(parts[name], config.encoder_channels, config.K, d) for name in config.part_names]
+            )
+            for i, name in enumerate(config.part_names):
+                self.register_buffer(f"part_vertices_{i}", torch.as_tensor(parts[name].vertex_ids), persistent=False)
+        elif config.kind == "global":
+            self.encoders = nn.ModuleList([MeshEncoder(whole, config.encoder_channels, config.K, config.latent_size)])
+        else:
+            raise ValueError(f"unknown model kind '{config.kind}', expected 'part' or 'global'")
+        self.decoder = MeshDecoder(whole, config.decoder_channels, config.K, config.latent_size)
+        self.register_buffer("mean_face", torch.as_tensor(np.asarray(mean_face), dtype=torch.float32))
+        self.register_buffer("std", torch.tensor(float(std), dtype=torch.float32))
+
+    @property
+    def n_verts(self) -> int:
+        return self.mean_face.shape[0]
+
+    def normalize(self, verts_mm: torch.Tensor) -> torch.Tensor:
+        return (verts_mm - self.mean_face) / self.std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.std + self.mean_face
+
+    def encode_normalized(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (B, V, 3) normalized -> mu, logvar (B, Z)."""
+        if self.config.kind == "global":
+            return self.encoders[0](x)
+        outs = [enc(x[:, getattr(self, f"part_vertices_{i}")]) for i, enc in enumerate(self.encoders)]
+        return torch.cat([o[0] for o in outs], 1), torch.cat([o[1] for o in outs], 1)
+
+    def decode_normalized(self, z: torch.Tensor) -> torch.Tensor:
+        return self.decoder(z)
+
+    def encode(self, verts_mm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """verts (B, V, 3) mm -> mu, logvar (B, Z)."""
+        return self.encode_normalized(self.normalize(verts_mm))
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """z (B, Z) -> verts (B, V, 3) mm."""
+        return self.denormalize(self.decoder(z))
+
+
+def build_model(config: ShapeModelConfig, template, mean_face: np.ndarray, std: float) -> ShapeVAE:
+    """Build the network for ``template`` (its hierarchies come from the content-keyed cache)."""
+    from ..meshops.hierarchy import hierarchy_for_template, part_hierarchies
+
+    if tuple(config.part_names) != tuple(template.parts.names):
+        raise ValueError(f"config parts {config.part_names} differ from the template's {template.parts.names}")
+    whole = hierarchy_for_template(template, config.factors)
+    parts = part_hierarchies(template, config.factors) if config.kind == "part" else {}
+    return ShapeVAE(config, whole, parts, mean_face, std)
