@@ -162,5 +162,184 @@ def data_import(folder, template_mesh, parts, landmarks, units, src, out, overwr
     click.echo(f"imported {len(ds)} meshes of {ds.meta['vertex_count']} vertices to {out} (template {ds.template_hash})")
 
 
+@main.group()
+def train():
+    """Train models (resumable; checkpoints every few minutes; see docs/training.md)."""
+
+
+@train.command("shape")
+@click.option("--data", type=click.Path(), required=True, help="Dataset folder (facegen data ict / import).")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Model folder to write, e.g. models/NAME.")
+@click.option("--kind", type=click.Choice(["part", "global"]), default="part", show_default=True,
+              help="part: the thesis's part-based VAE; global: the CoMA-style baseline, same latent size.")
+@click.option("--epochs", type=click.IntRange(min=1), default=70, show_default=True)
+@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=8e-4, show_default=True)
+@click.option("--contrastive", type=click.Choice(["sampled", "all", "none"]), default="sampled", show_default=True,
+              help="Locality loss (eq. 2.6): all = every part each step; sampled = one random part per face, "
+                   "scaled by the part count (same expectation, 1 extra decode instead of P); none = ablation.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@_user_errors
+def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, seed, checkpoint_minutes, resume, src):
+    """Train the part-based graph VAE (or the CoMA-style baseline) on a dataset.
+
+    Under torchrun it trains data-parallel (gloo on CPU, NCCL on GPU) with the same results.
+
+    \b
+    Examples:
+      facegen train shape --data data/ict1000 --out models/shape-ict
+      facegen train shape --data data/ict1000 --out models/shape-ict --resume
+      facegen train shape --data data/ict1000 --out runs/coma --kind global
+      torchrun --nproc-per-node 2 -m facegen train shape --data data/ict1000 --out runs/ddp
+    """
+    from .train import TrainConfig, train_shape
+
+    config = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, contrastive=contrastive, seed=seed,
+                         checkpoint_minutes=checkpoint_minutes)
+    final = train_shape(data, out, kind=kind, config=config, resume=resume, src=src)
+    if final:
+        click.echo(f"epoch {final['epoch']}: validation error {final['val_mm']:.3f} mm; model in {out}")
+
+
+@train.command("export")
+@click.argument("run", type=click.Path(file_okay=False))
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option("--half/--full", default=True, show_default=True, help="Store weights as float16 (half the size).")
+@_user_errors
+def train_export(run, out, half):
+    """Copy a finished training run to a model folder for shipping (no optimizer state).
+
+    \b
+    Examples:
+      facegen train export runs/shape-ict models/shape-ict
+      facegen train export runs/coma models/shape-ict-coma --full
+    """
+    from .model.checkpoint import export_model
+
+    export_model(run, out, half=half)
+    click.echo(f"exported {run} to {out}")
+
+
+MODEL_HELP = "Model folder or name (default: the shipped shape-ict)."
+
+
+@main.command()
+@click.option("--count", type=click.IntRange(min=1), required=True, help="Number of faces N.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed S; face i depends only on (S, i).")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for the OBJ files.")
+@click.option("--model", "model_name", help=MODEL_HELP)
+@click.option("--temperature", type=click.FloatRange(min=0), default=1.0, show_default=True,
+              help="Scale of z ~ N(0, temperature^2); below 1 gives more average faces.")
+@click.option("--picture", type=click.Path(dir_okay=False),
+              help="Also write a PNG contact sheet of the first faces (up to 12), front and three-quarter.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@_user_errors
+def sample(count, seed, out, model_name, temperature, picture, src):
+    """Write N random faces decoded from z ~ N(0, 1) as OBJ (mm, template topology and UVs).
+
+    \b
+    Examples:
+      facegen sample --count 10 --seed 0 --out out/faces
+      facegen sample --count 1000 --seed 7 --temperature 0.8 --out out/crowd
+      facegen sample --count 12 --out out/faces --picture out/faces.png
+    """
+    from .model import load_shape_model
+    from .sample import write_samples
+    from .template import load_template
+
+    template = load_template(src)
+    model = load_shape_model(model_name, template)
+    paths = write_samples(model, template, count, seed, out, temperature=temperature)
+    click.echo(f"wrote {len(paths)} faces to {out}")
+    if picture:
+        from .io.images import write_image
+        from .render import contact_sheet
+        from .sample import sample_faces
+
+        n = min(count, 12)
+        sheet = contact_sheet(sample_faces(model, n, seed, temperature=temperature), template.tris,
+                              cols=min(n, 3), labels=[f"seed {seed} #{i}" for i in range(n)])
+        write_image(picture, sheet)
+        click.echo(f"wrote {picture}")
+
+
+@main.group("eval")
+def eval_group():
+    """Measure models: reconstruction error, sample realism and diversity."""
+
+
+@eval_group.command("recon")
+@click.option("--model", "model_name", help=MODEL_HELP)
+@click.option("--data", type=click.Path(), required=True, help="Dataset folder.")
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the figures here as JSON.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@_user_errors
+def eval_recon(model_name, data, json_out, src):
+    """Mean per-vertex reconstruction error (mm) on the training and validation splits, per part.
+
+    \b
+    Examples:
+      facegen eval recon --data data/ict1000
+      facegen eval recon --model runs/coma --data data/ict1000 --json coma_recon.json
+    """
+    from .data import load_dataset
+    from .evaluate import recon_report
+    from .model import load_shape_model
+
+    dataset = load_dataset(data)
+    template = dataset.template(src)
+    model = load_shape_model(model_name, template)
+    report = recon_report(model, dataset, template)
+    click.echo(f"{'split':<8}{'faces':>6}{'mean mm':>10}  " + "  ".join(f"{n:>10}" for n in template.parts.names))
+    for split in ("train", "val"):
+        r = report[split]
+        click.echo(f"{split:<8}{r['count']:>6}{r['mean_mm']:>10.3f}  "
+                   + "  ".join(f"{r['parts'][n]:>10.3f}" for n in template.parts.names))
+    if json_out:
+        _write_json(json_out, {"model": str(model.source), "data": str(data), **report})
+
+
+@eval_group.command("samples")
+@click.option("--model", "model_name", help=MODEL_HELP)
+@click.option("--data", type=click.Path(), required=True, help="Dataset the model was trained on.")
+@click.option("--count", type=click.IntRange(min=2), default=1000, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the figures here as JSON.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@_user_errors
+def eval_samples(model_name, data, count, seed, json_out, src):
+    """Realism (nearest-training-face distance) and diversity (pairwise distance) of random faces.
+
+    \b
+    Examples:
+      facegen eval samples --data data/ict1000
+      facegen eval samples --data data/ict1000 --count 200 --json samples.json
+    """
+    from .data import load_dataset
+    from .evaluate import sample_report
+    from .model import load_shape_model
+
+    dataset = load_dataset(data)
+    template = dataset.template(src)
+    model = load_shape_model(model_name, template)
+    r = sample_report(model, dataset, count, seed)
+    click.echo(f"nearest training face, median: samples {r['sample_to_train_median_mm']:.3f} mm, "
+               f"validation faces {r['val_to_train_median_mm']:.3f} mm (ratio {r['realism_ratio']:.2f}, want <= 1.5)")
+    click.echo(f"mean pairwise distance: samples {r['sample_pairwise_mean_mm']:.3f} mm, "
+               f"dataset {r['data_pairwise_mean_mm']:.3f} mm (ratio {r['diversity_ratio']:.2f}, want >= 0.8)")
+    if json_out:
+        _write_json(json_out, {"model": str(model.source), "data": str(data), **r})
+
+
+def _write_json(path, body) -> None:
+    from .io.atomic import atomic_write_bytes
+
+    atomic_write_bytes(path, (json.dumps(body, indent=2) + "\n").encode())
+    click.echo(f"wrote {path}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -190,3 +190,28 @@ def swatch_legend(names: list[str], colors: np.ndarray, height: int, width: int 
         img[y : y + size, 10 : 10 + size] = (np.asarray(c) * 255).astype(np.uint8)
         img = draw_text(img, name, 10 + size + 10, y + size - 3, size)
     return img
+
+
+def grid(images: list[np.ndarray], cols: int, gap: int = 6, background: int = 255) -> np.ndarray:
+    """Tile equal-sized (H, W, 3) uint8 images into rows of ``cols``."""
+    h, w = images[0].shape[:2]
+    rows = -(-len(images) // cols)
+    out = np.full((rows * h + (rows - 1) * gap, cols * w + (cols - 1) * gap, 3), background, np.uint8)
+    for i, im in enumerate(images):
+        r, c = divmod(i, cols)
+        out[r * (h + gap) : r * (h + gap) + h, c * (w + gap) : c * (w + gap) + w] = im
+    return out
+
+
+def contact_sheet(faces: np.ndarray, tris: np.ndarray, views=("front", "three_quarter"), size: int = 256,
+                  cols: int = 4, labels: list[str] | None = None) -> np.ndarray:
+    """A grid of faces (N, V, 3) mm, each rendered in ``views`` side by side, on one common scale."""
+    bounds = np.stack([faces.min((0, 1)), faces.max((0, 1))])
+    tiles = []
+    for i, verts in enumerate(faces):
+        tile = side_by_side([render(verts, tris, None, Camera(view=v, width=size, height=size), bounds=bounds)
+                             for v in views], gap=0)
+        if labels:
+            tile = draw_text(tile, labels[i], 8, 20, 16)
+        tiles.append(tile)
+    return grid(tiles, cols)

@@ -18,3 +18,35 @@ def grid_mesh(n: int = 6, quads: bool = True):
                                 np.c_[polys[:, [0, 2, 3]], -np.ones(len(polys), int)]])
     uvs = np.stack([xs.ravel() / (n - 1), ys.ravel() / (n - 1)], 1)
     return verts, polys, uvs
+
+
+def tiny_dataset(folder, count: int = 24, n: int = 12, seed: int = 0):
+    """A studio-template dataset on an n x n grid with two parts (bottom rows, top rows).
+
+    Faces are the grid plus smooth random bumps in z (a few mm). Returns the dataset path.
+    """
+    from pathlib import Path
+
+    from facegen.data import import_scans
+    from facegen.io.obj import PolyMesh, write_obj
+    from facegen.template.parts import Parts, save_parts
+
+    folder = Path(folder)
+    verts, polys, uvs = grid_mesh(n)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_obj(folder / "tiny.obj", PolyMesh(verts=verts, polys=polys, uvs=uvs, poly_uvs=polys))
+    ids = (verts[:, 1] >= verts[:, 1].mean()).astype(int)
+    save_parts(folder / "tiny_parts.yaml", Parts(names=("bottom", "top"), paired=(False, False), part_ids=ids))
+    scans = folder / "scans"
+    scans.mkdir(exist_ok=True)
+    rng = np.random.default_rng(seed)
+    x, y = verts[:, 0] / 50.0, verts[:, 1] / 50.0
+    for i in range(count):
+        a = rng.normal(size=4) * 3.0
+        bump = a[0] * np.sin(2 * x + a[3]) + a[1] * np.cos(3 * y) + a[2] * x * y
+        face = verts.copy()
+        face[:, 2] += bump
+        write_obj(scans / f"face_{i:03d}.obj", PolyMesh(verts=face, polys=polys))
+    import_scans(scans, folder / "data", template_mesh=folder / "tiny.obj", parts=folder / "tiny_parts.yaml",
+                 progress=False)
+    return folder / "data"

@@ -1,1 +1,59 @@
 """The part-based graph VAE: Chebyshev convolutions, sampling layers, checkpoints."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from ..errors import BadInputError, MissingInputError
+from .checkpoint import check_template, load_state_into, read_config, read_weights
+from .partvae import ShapeModelConfig, ShapeVAE, build_model
+from .store import model_dirs
+
+DEFAULT_SHAPE_MODEL = "shape-ict"
+
+
+def resolve_model(name_or_path: str | os.PathLike | None, default: str = DEFAULT_SHAPE_MODEL) -> Path:
+    """A model folder from a path, or a name searched in the model folders (facegen.model.store)."""
+    if name_or_path is not None and (Path(name_or_path) / "config.json").exists():
+        return Path(name_or_path)
+    name = str(name_or_path or default)
+    if name_or_path is not None and (os.sep in name or Path(name).exists()):
+        raise MissingInputError("not a model folder (no config.json)", path=name)
+    for folder in model_dirs():
+        if (folder / name / "config.json").exists():
+            return folder / name
+    raise MissingInputError(f"model '{name}' not found in {', '.join(str(d) for d in model_dirs())}")
+
+
+def load_shape_model(name_or_path=None, template=None, *, src=None) -> ShapeVAE:
+    """Load a shape model (default: the shipped one) for ``template`` (default: the ICT template).
+
+    Refuses a checkpoint made for another template, damaged weights, or a config that does not
+    build the stored tensors. Nothing is unpickled.
+    """
+    import numpy as np
+
+    from ..template import load_template
+
+    folder = resolve_model(name_or_path)
+    config = read_config(folder)
+    if config.get("kind") != "shape":
+        raise BadInputError(f"is a '{config.get('kind')}' model, not a shape model", path=folder / "config.json", key="kind")
+    if template is None:
+        template = load_template(src)
+    check_template(config, template.hash, folder)
+    try:
+        arch = ShapeModelConfig.from_dict(config["architecture"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise BadInputError(f"architecture cannot be read ({e})", path=folder / "config.json", key="architecture") from None
+    state = read_weights(folder)
+    model = build_model(arch, template, np.zeros((template.n_verts, 3), np.float32), 1.0)
+    load_state_into(model, {k: v.float() for k, v in state.items()}, folder)
+    model.eval()
+    model.source = folder
+    model.training_val_fraction = float(config.get("training", {}).get("val_fraction", 0.2))
+    return model
+
+
+__all__ = ["ShapeModelConfig", "ShapeVAE", "build_model", "load_shape_model", "resolve_model", "DEFAULT_SHAPE_MODEL"]

@@ -88,3 +88,23 @@ def load_state_into(module: torch.nn.Module, state: dict[str, torch.Tensor], fol
                 path=Path(folder) / WEIGHTS,
             )
     module.load_state_dict(state, strict=True)
+
+
+def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool = True,
+                 keep_full: tuple[str, ...] = ("mean_face", "std")) -> None:
+    """Copy a trained model to ``dst`` for shipping: weights (optionally float16) and config.
+
+    Tensors named in ``keep_full`` stay float32 (the mean face needs better than fp16's
+    0.06 mm steps at 100 mm). The training state is not copied.
+    """
+    config = read_config(src)
+    state = read_weights(src)
+    if half:
+        state = {k: v if k in keep_full or not v.is_floating_point() else v.half() for k, v in state.items()}
+    body = {k: v for k, v in config.items() if k not in ("format_version", "torch_version")}
+    body["weights_dtype"] = "float16" if half else "float32"
+    save_checkpoint(dst, state, body)
+    metrics = Path(src) / "metrics.jsonl"
+    if metrics.exists():
+        with atomic_path(Path(dst) / "metrics.jsonl") as tmp:
+            tmp.write_bytes(metrics.read_bytes())

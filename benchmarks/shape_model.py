@@ -1,0 +1,187 @@
+"""Measure a trained shape model for its model card (issue: Shape model, "Numbers to reach").
+
+    python benchmarks/shape_model.py --model models/shape-ict --baseline models/shape-ict-coma \
+        --data data/ict1000 --out benchmarks/results/shape_model.json --card models/shape-ict/MODEL_CARD.md
+
+Writes every figure to --out (JSON) and, with --card, the model card built from them. The
+sample grid goes to docs/samples.png (with --grid).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from facegen import kit  # noqa: E402
+from facegen.data import load_dataset  # noqa: E402
+from facegen.evaluate import locality_report, recon_report, sample_report  # noqa: E402
+from facegen.model import load_shape_model  # noqa: E402
+from facegen.model.checkpoint import read_config  # noqa: E402
+from facegen.sample import latents  # noqa: E402
+
+
+def decode_throughput(model, batch: int = 64, repeats: int = 12) -> dict:
+    z = torch.from_numpy(latents(0, range(batch), model.config.latent_size))
+    with torch.no_grad():
+        model.decode(z)  # warm-up
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            model.decode(z)
+            times.append(time.perf_counter() - t)
+    med = statistics.median(times)
+    return {"batch": batch, "repeats": repeats, "median_s": med, "faces_per_second": batch / med,
+            "threads": torch.get_num_threads()}
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def measure(model_path, data, template, samples: int) -> dict:
+    dataset = load_dataset(data)
+    model = load_shape_model(model_path, template)
+    config = read_config(model_path)
+    return {
+        "model": str(model_path),
+        "recon": recon_report(model, dataset, template),
+        "samples": sample_report(model, dataset, samples),
+        "locality": locality_report(model, dataset, template),
+        "decode": decode_throughput(model),
+        "training": {"minutes": config["metrics"]["train_minutes"], "epochs": config["metrics"]["epochs_done"],
+                     "recipe": config["training"]},
+        "weights_mb": round((Path(model_path) / "weights.safetensors").stat().st_size / 2**20, 1),
+    }
+
+
+def card(result: dict, base: dict | None, template, license_text: str) -> str:
+    r, s, d, t = result["recon"], result["samples"], result["decode"], result["training"]
+    recipe = t["recipe"]
+    parts = template.parts.names
+    rows = "\n".join(
+        f"| {name} | {r['train']['parts'][name]:.3f} | {r['val']['parts'][name]:.3f} | "
+        f"{result['locality'][name]['delta_in_mm']:.2f} | {result['locality'][name]['delta_out_mm']:.3f} |"
+        for name in parts)
+    baseline = ""
+    if base:
+        br = base["recon"]
+        baseline = f"""
+## Baseline: CoMA-style global VAE, same data and budget
+
+One encoder of the same shape on the whole mesh, the same 64-dim latent and decoder, no
+contrastive term, the same recipe ({base['training']['epochs']} epochs, {base['training']['minutes']:.1f} min here).
+
+| model | train mm | validation mm | resampled sub-latent: δ_in mm | δ_out mm | δ_out / δ_in |
+|---|---|---|---|---|---|
+| this model (part-based) | {r['train']['mean_mm']:.3f} | {r['val']['mean_mm']:.3f} | {result['locality']['mean']['delta_in_mm']:.2f} | {result['locality']['mean']['delta_out_mm']:.3f} | {result['locality']['mean']['ratio']:.3f} |
+| CoMA-style global VAE | {br['train']['mean_mm']:.3f} | {br['val']['mean_mm']:.3f} | {base['locality']['mean']['delta_in_mm']:.2f} | {base['locality']['mean']['delta_out_mm']:.3f} | {base['locality']['mean']['ratio']:.3f} |
+
+For the global model the "parts" of the latent are just consecutive 8-dim slices; its δ_out
+shows that nothing ties them to a region.
+"""
+    return f"""# shape-ict: part-based graph VAE on the ICT-FaceKit skin
+
+The default shape model of facegen: the part-based graph VAE of Aliari (2023), sections 2.3-2.5,
+with one Chebyshev encoder per part (8 parts x 8 dims = 64-dim latent) and one decoder.
+
+| | |
+|---|---|
+| template | `{template.name}`, hash `{template.hash}` (11,248 vertices, 8 parts) |
+| data | `facegen data ict --count 1000 --seed 0`: 1,000 identities from the kit's 100 identity modes, w ~ N(0, 1); first 800 train, last 200 validation |
+| architecture | part encoders Cheb(16) . down x2 . Cheb(32) . down x2 . FC -> mu, logvar (8); decoder FC . Cheb(32) . up . Cheb(16) . up . Cheb(3); K = 6, ELU; hierarchy 11,248 / 5,624 / 2,812 vertices |
+| normalization | (x - mean face of the training split) / one global std ({result.get('std_mm', 0):.3f} mm) |
+| recipe | L1 + {recipe['w_kl']:g} KL + w_con x contrastive (eq. 2.6, U(-{recipe['contrastive_range']:g}, {recipe['contrastive_range']:g})), w_con {recipe['w_con']:g} x {recipe['w_con_growth']:g} per epoch; Adam {recipe['lr']:g}, x{recipe['lr_decay']:g} per epoch, {recipe['warmup_steps']}-step linear warm-up; batch {recipe['batch_size']}; {recipe['epochs']} epochs; seed {recipe['seed']} |
+| contrastive term | `{recipe['contrastive']}`: {"one random part per face per step, scaled by the part count (an unbiased estimate of the sum over parts with one extra decode instead of eight; docs/training.md compares it with the full sum)" if recipe['contrastive'] == 'sampled' else recipe['contrastive']} |
+| training time | {t['minutes']:.1f} minutes, {t['epochs']} epochs, on this 2-core CPU ({result['cpu']}), torch {torch.__version__}, 2 threads |
+| weights | `weights.safetensors`, {result['weights_mb']} MB (float16; decoded in float32) |
+
+## Numbers (measured by `benchmarks/shape_model.py`, results in `benchmarks/results/shape_model.json`)
+
+| measure | value | target |
+|---|---|---|
+| validation reconstruction, mean per-vertex error | **{r['val']['mean_mm']:.3f} mm** (train {r['train']['mean_mm']:.3f} mm) | <= 1.0 mm |
+| realism: median distance of a sample to its nearest training face | {s['sample_to_train_median_mm']:.3f} mm vs {s['val_to_train_median_mm']:.3f} mm for validation faces (ratio {s['realism_ratio']:.2f}) | ratio <= 1.5 |
+| diversity: mean pairwise distance, samples vs dataset | {s['sample_pairwise_mean_mm']:.3f} mm vs {s['data_pairwise_mean_mm']:.3f} mm (ratio {s['diversity_ratio']:.2f}) | ratio >= 0.8 |
+| decoding, batches of {d['batch']} | {d['faces_per_second']:.0f} faces/s | >= 200 |
+| training time | {t['minutes']:.1f} min | <= 60 min |
+
+Samples: {s['count']} faces, seed {s['seed']}. For scale: the best 64-dim linear model on this data is
+about 0.53 mm; the thesis reports 1.51 mm on its 892 scans.
+
+Per part (mean per-vertex error, and how far the part moves when its own sub-latent is
+redrawn from N(0, 1) on 50 validation faces, inside (δ_in) and outside (δ_out) the part):
+
+| part | train mm | validation mm | δ_in mm | δ_out mm |
+|---|---|---|---|---|
+{rows}
+{baseline}
+![samples](../../docs/samples.png)
+
+Reproduce: `facegen data ict --count 1000 --seed 0 --out data/ict1000` then
+`facegen train shape --data data/ict1000 --out runs/shape-ict`, and
+`facegen eval recon --model models/shape-ict --data data/ict1000`.
+
+## Licence
+
+facegen is MIT. These weights were trained on shapes made from the ICT-FaceKit, whose licence
+follows:
+
+```
+{license_text.strip()}
+```
+"""
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--baseline")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--samples", type=int, default=1000)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--card")
+    ap.add_argument("--grid", help="write a sample grid PNG here")
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    dataset = load_dataset(args.data)
+    template = dataset.template()
+    result = measure(args.model, args.data, template, args.samples)
+    result["cpu"] = cpu_name()
+    result["std_mm"] = float(load_shape_model(args.model, template).std)
+    base = measure(args.baseline, args.data, template, args.samples) if args.baseline else None
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps({"model": result, "baseline": base}, indent=2) + "\n")
+    print(json.dumps({"val_mm": result["recon"]["val"]["mean_mm"], **{k: result["samples"][k] for k in ("realism_ratio", "diversity_ratio")},
+                      "faces_per_second": result["decode"]["faces_per_second"],
+                      "baseline_val_mm": base["recon"]["val"]["mean_mm"] if base else None}, indent=1))
+    if args.card:
+        Path(args.card).write_text(card(result, base, template, kit.license_text(kit.find_kit())))
+    if args.grid:
+        from facegen.io.images import write_image
+        from facegen.render import contact_sheet
+        from facegen.sample import sample_faces
+
+        model = load_shape_model(args.model, template)
+        faces = sample_faces(model, 12, seed=0)
+        write_image(args.grid, contact_sheet(faces, template.tris, cols=3, size=240,
+                                             labels=[f"seed 0 #{i}" for i in range(12)]))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""Random faces: z ~ N(0, 1) decoded by the shape model (thesis section 2.6).
+
+Face i of a seed draws its latent from its own generator, numpy ``default_rng([seed, i])``, so
+face i is the same whatever the count and whichever shard makes it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .errors import BadInputError
+from .io.atomic import atomic_path, atomic_write_bytes
+from .io.obj import obj_bytes, mtl_bytes
+
+DECODE_CHUNK = 64  # larger batches fall out of cache and decode slower per face (PERF.md)
+
+
+def latents(seed: int, indices, size: int, temperature: float = 1.0) -> np.ndarray:
+    """(len(indices), size) float32 latents, row k from (seed, indices[k]) alone."""
+    if temperature < 0 or not np.isfinite(temperature):
+        raise BadInputError("must be a finite number >= 0", key="temperature")
+    rows = [np.random.default_rng([int(seed), int(i)]).standard_normal(size) for i in indices]
+    return (np.stack(rows) * temperature).astype(np.float32) if rows else np.zeros((0, size), np.float32)
+
+
+def decode(model, z: np.ndarray) -> np.ndarray:
+    """z (N, Z) -> vertices (N, V, 3) float32 mm, decoded in chunks without gradients."""
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(z), DECODE_CHUNK):
+            out.append(model.decode(torch.from_numpy(z[start : start + DECODE_CHUNK])).numpy())
+    return np.concatenate(out) if out else np.zeros((0, model.n_verts, 3), np.float32)
+
+
+def sample_faces(model, count: int, seed: int, *, start: int = 0, temperature: float = 1.0) -> np.ndarray:
+    """Faces start .. start+count-1 of ``seed``: (count, V, 3) float32 mm."""
+    z = latents(seed, range(start, start + count), model.config.latent_size, temperature)
+    return decode(model, z)
+
+
+def write_samples(model, template, count: int, seed: int, out: str | os.PathLike, *,
+                  temperature: float = 1.0, progress: bool = True) -> list[Path]:
+    """Write faces as ``out/face_<seed>_<i>.obj`` (+ one shared MTL) and ``out/samples.json``."""
+    out = Path(out)
+    header = (f"facegen random face, model {getattr(model, 'source', '?')}, template {template.hash}\n"
+              "units: millimetres; axes: +y up, +z forward, +x subject's left")
+    atomic_write_bytes(out / "face.mtl", mtl_bytes("skin"))
+    paths = []
+    bar = tqdm(total=count, desc="sampling faces", unit="face", disable=not progress)
+    for chunk in range(0, count, DECODE_CHUNK):
+        n = min(DECODE_CHUNK, count - chunk)
+        faces = sample_faces(model, n, seed, start=chunk, temperature=temperature)
+        for k, verts in enumerate(faces):
+            i = chunk + k
+            path = out / f"face_{seed}_{i:05d}.obj"
+            body = obj_bytes(template.polymesh(verts.astype(np.float64)), header=f"{header}\nseed {seed} index {i}",
+                             mtl_name="face.mtl", material="skin")
+            atomic_write_bytes(path, body)
+            paths.append(path)
+        bar.update(n)
+    bar.close()
+    with atomic_path(out / "samples.json") as tmp:
+        tmp.write_text(json.dumps({"model": str(getattr(model, "source", "")), "template": template.hash, "seed": seed,
+                                   "count": count, "temperature": temperature,
+                                   "files": [p.name for p in paths]}, indent=1) + "\n")
+    return paths
