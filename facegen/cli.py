@@ -175,15 +175,24 @@ def train():
 @click.option("--epochs", type=click.IntRange(min=1), default=70, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=8e-4, show_default=True)
-@click.option("--contrastive", type=click.Choice(["sampled", "all", "none"]), default="sampled", show_default=True,
+@click.option("--contrastive", type=click.Choice(["sampled", "all", "none"]),
               help="Locality loss (eq. 2.6): all = every part each step; sampled = one random part per face, "
-                   "scaled by the part count (same expectation, 1 extra decode instead of P); none = ablation.")
+                   "scaled by the part count (same expectation, 1 extra decode instead of P); none = ablation. "
+                   "Default: sampled for --kind part, none for --kind global.")
+@click.option("--w-con", type=click.FloatRange(min=0), default=1e-4, show_default=True,
+              help="Contrastive weight at epoch 0.")
+@click.option("--w-con-growth", type=click.FloatRange(min=0), default=1.1, show_default=True,
+              help="Factor on the contrastive weight per epoch.")
+@click.option("--reduction", type=click.Choice(["mean", "sum"]), default="mean", show_default=True,
+              help="L1 terms as means over coordinates, or as the L1 norms (sums) of eq. 2.4 and 2.6, "
+                   "which makes the 1e-3 KL term 1/(3V) as strong.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @_user_errors
-def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, seed, checkpoint_minutes, resume, src):
+def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, seed,
+                    checkpoint_minutes, resume, src):
     """Train the part-based graph VAE (or the CoMA-style baseline) on a dataset.
 
     Under torchrun it trains data-parallel (gloo on CPU, NCCL on GPU) with the same results.
@@ -197,7 +206,10 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, seed, 
     """
     from .train import TrainConfig, train_shape
 
-    config = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, contrastive=contrastive, seed=seed,
+    if contrastive is None:
+        contrastive = "sampled" if kind == "part" else "none"
+    config = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, contrastive=contrastive, w_con=w_con,
+                         w_con_growth=w_con_growth, reduction=reduction, seed=seed,
                          checkpoint_minutes=checkpoint_minutes)
     final = train_shape(data, out, kind=kind, config=config, resume=resume, src=src)
     if final:

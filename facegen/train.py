@@ -47,12 +47,18 @@ class TrainConfig:
     w_con_growth: float = 1.1
     contrastive: str = "sampled"  # "all": every part every step (eq. 2.6 as written); "sampled": one random part per face, x P; "none"
     contrastive_range: float = 10.0  # z_i replaced by U(-r, r)
+    # "mean": L1 terms averaged over vertices and coordinates; "sum": eq. 2.4 and 2.6 as written,
+    # L1 norms summed over the V x 3 coordinates (mean over the batch). The two differ only in
+    # how strong the KL term is: under "sum" 1e-3 KL is 1/(3V) as strong against the L1 terms.
+    reduction: str = "mean"
     val_fraction: float = 0.2
     seed: int = 0
     checkpoint_minutes: float = 3.0
     threads: int = 0  # 0: all cores, shared among the ranks
 
     def __post_init__(self):
+        if self.reduction not in ("mean", "sum"):
+            raise BadInputError(f"'{self.reduction}', expected 'mean' or 'sum'", key="reduction")
         if self.contrastive not in CONTRASTIVE_MODES:
             raise BadInputError(f"'{self.contrastive}', expected one of {', '.join(CONTRASTIVE_MODES)}", key="contrastive")
         for name in ("epochs", "batch_size"):
@@ -89,9 +95,10 @@ class TrainingLoss(torch.nn.Module):
         eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
         z = mu + eps * (0.5 * logvar).exp()
         face = self.model.decode_normalized(z)
+        scale = float(x.shape[1] * 3) if cfg.reduction == "sum" else 1.0
         rec = reconstruction_l1(face, x)
         kl = kl_divergence(mu, logvar)
-        total = rec + cfg.w_kl * kl
+        total = scale * rec + cfg.w_kl * kl
         terms = {"rec": rec.detach(), "kl": kl.detach()}
         if cfg.contrastive != "none" and w_con > 0:
             slices = self.model.config.part_slices()
@@ -100,7 +107,7 @@ class TrainingLoss(torch.nn.Module):
                 parts = torch.randint(len(slices), (x.shape[0],), generator=generator)
             con = contrastive_locality(self.model.decode_normalized, z, face, slices, self.outside, parts,
                                        -cfg.contrastive_range, cfg.contrastive_range, generator)
-            total = total + w_con * con
+            total = total + scale * w_con * con
             terms["con"] = con.detach()
         return total, terms
 
@@ -202,11 +209,14 @@ def train_shape(
     dataset = load_dataset(data)
     template = dataset.template(src)
     train_idx, val_idx = dataset.split(config.val_fraction)
-    verts = torch.from_numpy(np.ascontiguousarray(dataset.vertices, dtype=np.float32))
+    verts = torch.from_numpy(np.array(dataset.vertices, dtype=np.float32))  # a writable copy of the memmap
     train_x, val_x = verts[train_idx], verts[val_idx]
     mean_face = train_x.mean(0)
     std = float((train_x - mean_face).std())
     mc = model_config or ShapeModelConfig(kind=kind, part_names=template.parts.names)
+    if mc.kind == "global" and config.contrastive != "none":
+        raise BadInputError("the global baseline has no part encoders; train it with contrastive 'none'",
+                            key="contrastive")
     recipe = {"train": asdict(config), "architecture": mc.to_dict()}
 
     torch.manual_seed(config.seed)

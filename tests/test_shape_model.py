@@ -244,3 +244,35 @@ def test_exported_half_model_decodes_like_the_full_one(trained, tiny, tmp_path):
     assert not (tmp_path / "half" / "train_state.json").exists()
     size = lambda p: (p / "weights.safetensors").stat().st_size
     assert size(tmp_path / "half") < 0.6 * size(trained)
+
+
+def test_train_refuses_bad_input(tiny, tmp_path):
+    from click.testing import CliRunner
+
+    from facegen.cli import main
+
+    ds, _ = tiny
+    missing = CliRunner().invoke(main, ["train", "shape", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
+    assert missing.exit_code == 3 and "dataset folder not found" in missing.output
+    coma = CliRunner().invoke(main, ["train", "shape", "--data", str(ds.path), "--out", str(tmp_path / "o"),
+                                     "--kind", "global", "--contrastive", "all"])
+    assert coma.exit_code == 2 and "contrastive" in coma.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_standardizing_the_latent_keeps_reconstructions(trained, tiny):
+    from facegen.model.partvae import standardize_latent
+
+    ds, template = tiny
+    model = load_shape_model(trained, template)
+    x = torch.from_numpy(np.asarray(ds.vertices[:16], dtype=np.float32))
+    with torch.no_grad():
+        before = model.decode(model.encode(x)[0])
+    stats = standardize_latent(model, x)
+    with torch.no_grad():
+        mu, _ = model.encode(x)
+        after = model.decode(mu)
+    assert float((after - before).abs().max()) < 1e-3
+    np.testing.assert_allclose(mu.mean(0).numpy(), 0.0, atol=1e-4)
+    np.testing.assert_allclose(mu.std(0).numpy(), 1.0, atol=1e-3)
+    assert len(stats["std"]) == model.config.latent_size

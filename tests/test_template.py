@@ -126,7 +126,7 @@ def test_parts_file_errors_name_the_file_and_key(tmp_path, doc, message):
 def test_broken_yaml_is_refused(tmp_path):
     path = tmp_path / "broken.yaml"
     path.write_text("version: 1\nparts: {a: [\n")
-    with pytest.raises(BadInputError, match="broken.yaml: not valid YAML"):
+    with pytest.raises(BadInputError, match=r"broken.yaml:\d+: not valid YAML"):
         load_parts(path, 10)
 
 

@@ -187,3 +187,27 @@ def build_model(config: ShapeModelConfig, template, mean_face: np.ndarray, std: 
     whole = hierarchy_for_template(template, config.factors)
     parts = part_hierarchies(template, config.factors) if config.kind == "part" else {}
     return ShapeVAE(config, whole, parts, mean_face, std)
+
+
+def standardize_latent(model: ShapeVAE, verts_mm: torch.Tensor) -> dict:
+    """Re-express the latent so the training faces' posterior means have zero mean and unit
+    variance per dimension, folding the affine change into the first and last linear layers.
+
+    With z = m + s * z_std: decoder fc W z + b -> (W diag(s)) z_std + (W m + b); encoder
+    mu -> (mu - m) / s, logvar -> logvar - 2 log s. Decoded faces are unchanged for any input;
+    only what N(0, 1) means changes. Each dimension stays in its part's slice, so locality is
+    kept. verts_mm: (N, V, 3) training faces. Returns the per-dimension m and s.
+    """
+    with torch.no_grad():
+        mus = torch.cat([model.encode(verts_mm[i : i + 64])[0] for i in range(0, len(verts_mm), 64)])
+        m, s = mus.mean(0), mus.std(0).clamp_min(1e-6)
+        fc = model.decoder.fc
+        fc.bias += fc.weight @ m
+        fc.weight *= s[None, :]
+        d = model.config.latent_per_part
+        for i, enc in enumerate(model.encoders):
+            sl = slice(i * d, (i + 1) * d) if model.config.kind == "part" else slice(None)
+            enc.fc_mu.weight /= s[sl, None]
+            enc.fc_mu.bias.sub_(m[sl]).div_(s[sl])
+            enc.fc_logvar.bias -= 2 * torch.log(s[sl])
+    return {"mean": m.tolist(), "std": s.tolist()}

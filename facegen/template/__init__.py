@@ -23,8 +23,9 @@ import yaml
 from scipy.spatial import cKDTree
 
 from .. import kit
-from ..errors import BadInputError, MissingInputError
+from ..errors import BadInputError
 from ..io.obj import PolyMesh, read_obj, triangulate
+from ..io.yamlfile import read_yaml_mapping
 from .parts import Parts, check_parts, load_parts
 
 HERE = Path(__file__).parent
@@ -220,14 +221,7 @@ def _studio_template(mesh_path: Path, parts_path: Path | None, landmarks_path: P
     part_set = load_parts(parts_path, len(mesh.verts))
     marks: dict[str, int] = {}
     if landmarks_path is not None:
-        try:
-            doc = yaml.safe_load(landmarks_path.read_text())
-        except FileNotFoundError:
-            raise MissingInputError("landmarks file not found", path=landmarks_path) from None
-        except yaml.YAMLError as e:
-            raise BadInputError(f"not valid YAML ({e})", path=landmarks_path) from None
-        if not isinstance(doc, dict):
-            raise BadInputError("expected a mapping of name: vertex", path=landmarks_path)
+        doc = read_yaml_mapping(landmarks_path, "landmarks file")
         for key, value in doc.items():
             if not isinstance(value, int) or not 0 <= value < len(mesh.verts):
                 raise BadInputError(f"expected a vertex index below {len(mesh.verts)}", path=landmarks_path, key=str(key))
@@ -236,7 +230,6 @@ def _studio_template(mesh_path: Path, parts_path: Path | None, landmarks_path: P
     return _assemble(mesh_path.stem, verts, mesh.polys, mesh.uvs, mesh.poly_uvs, part_set, marks)
 
 
-__all__ = ["Template", "load_template", "mirror_map", "adjacency", "ICT_NAME"]
 
 
 def poly_parts(template: Template) -> np.ndarray:
@@ -275,3 +268,6 @@ def summary(template: Template) -> dict:
             for n, v in template.landmarks.items()
         ],
     }
+
+
+__all__ = ["Template", "load_template", "mirror_map", "adjacency", "summary", "poly_parts", "ICT_NAME"]

@@ -21,11 +21,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 from scipy.sparse.csgraph import connected_components
 
-from ..errors import BadInputError, MissingInputError
+from ..errors import BadInputError
 from ..io.atomic import atomic_write_bytes
+from ..io.yamlfile import read_yaml_mapping
 
 PARTS_VERSION = 1
 _RANGE = re.compile(r"^(\d+)(?:-(\d+))?$")
@@ -89,14 +89,7 @@ def parse_ranges(text: str, *, path: object = None, key: str = "") -> np.ndarray
 def load_parts(path: str | os.PathLike, vertex_count: int) -> Parts:
     """Read and check a parts file against a template of ``vertex_count`` vertices."""
     path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise MissingInputError("parts file not found", path=path) from None
-    except yaml.YAMLError as e:
-        raise BadInputError(f"not valid YAML ({e})", path=path) from None
-    if not isinstance(doc, dict):
-        raise BadInputError("expected a mapping with 'version' and 'parts'", path=path)
+    doc = read_yaml_mapping(path, "parts file")
     unknown = set(doc) - {"version", "vertex_count", "parts"}
     if unknown:
         raise BadInputError(f"unknown key (expected version, vertex_count, parts)", path=path, key=sorted(unknown)[0])

@@ -1,0 +1,45 @@
+"""Textures on the template's UV atlas: procedural albedo, albedo sets, studio imports.
+
+    from facegen.template import load_template
+    from facegen.texture import make_albedo, to_srgb8, write_albedo_set
+    template = load_template()
+    image = make_albedo(template, seed=0, index=3, tile_px=1024)  # (1024, 2048, 3) float32 linear
+    write_albedo_set(template, count=100, seed=0, out="data/albedo", tile_px=1024)
+
+The atlas layout (two UDIM tiles side by side, row 0 at v = 1) is described in
+:mod:`facegen.texture.atlas` and docs/textures.md.
+"""
+
+from .albedo import (
+    AlbedoOptions,
+    AlbedoParams,
+    AlbedoSet,
+    from_srgb8,
+    import_albedo,
+    load_albedo_set,
+    make_albedo,
+    render_albedo,
+    sample_albedo_params,
+    to_srgb8,
+    write_albedo_set,
+)
+from .atlas import TexelMap, sample_bilinear, seam_pairs, texel_map, vertex_colors
+
+__all__ = [
+    "AlbedoOptions",
+    "AlbedoParams",
+    "AlbedoSet",
+    "TexelMap",
+    "from_srgb8",
+    "import_albedo",
+    "load_albedo_set",
+    "make_albedo",
+    "render_albedo",
+    "sample_albedo_params",
+    "sample_bilinear",
+    "seam_pairs",
+    "texel_map",
+    "to_srgb8",
+    "vertex_colors",
+    "write_albedo_set",
+]

@@ -1,0 +1,99 @@
+"""Local latent editing on the tiny grid model (the reference optimizer of eq. 2.7)."""
+
+import numpy as np
+import pytest
+from synthetic import tiny_dataset
+
+from facegen.data import load_dataset
+from facegen.edit import EditOptions, Handle, edit, edit_sequence, edited_parts, resolve_handles
+from facegen.errors import BadInputError
+from facegen.model import load_shape_model
+from facegen.train import TrainConfig, train_shape
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("edit")
+    data = tiny_dataset(folder)
+    ds = load_dataset(data)
+    train_shape(data, folder / "model", config=TrainConfig(epochs=4, batch_size=4, warmup_steps=2,
+                                                            checkpoint_minutes=0.0, threads=1), progress=False)
+    template = ds.template()
+    return load_shape_model(folder / "model", template), template
+
+
+def _top_vertex(template):
+    top = np.nonzero(template.part_ids == template.parts.index("top"))[0]
+    return int(top[np.argmax(template.verts[top, 1])])
+
+
+def test_symmetric_handle_adds_the_mirrored_displacement(tiny_model):
+    _, template = tiny_model
+    v = _top_vertex(template)
+    if template.mirror[v] == v:
+        v = int(v - 1)
+    verts = template.verts
+    idx, targets = resolve_handles(template, [Handle(v, displacement=(2.0, 1.0, 3.0), symmetric=True)], verts)
+    m = template.mirror[v]
+    assert idx.tolist() == [v, m]
+    np.testing.assert_allclose(targets[1] - verts[m], [-2.0, 1.0, 3.0])
+
+
+def test_absolute_target_and_landmark_handles(tiny_model):
+    _, template = tiny_model
+    idx, targets = resolve_handles(template, [Handle(3, target=(1.0, 2.0, 3.0))], template.verts)
+    assert idx.tolist() == [3] and targets.tolist() == [[1.0, 2.0, 3.0]]
+    with pytest.raises(BadInputError, match="unknown landmark 'nose_tip'"):
+        resolve_handles(template, [Handle("nose_tip", displacement=(0, 0, 1))], template.verts)
+    with pytest.raises(BadInputError, match="vertex 10000 does not exist"):
+        resolve_handles(template, [Handle(10000, displacement=(0, 0, 1))], template.verts)
+
+
+@pytest.mark.parametrize("bad", [dict(), dict(displacement=(0, 0, 1), target=(0, 0, 0)),
+                                 dict(displacement=(0, float("nan"), 1)), dict(target=(1, 2))])
+def test_handle_grammar_refuses_bad_values(bad):
+    with pytest.raises(BadInputError):
+        Handle(0, **bad)
+
+
+def test_part_detection(tiny_model):
+    _, template = tiny_model
+    top, bottom = template.parts.vertices("top")[0], template.parts.vertices("bottom")[0]
+    assert edited_parts(template, np.array([top])) == ("top",)
+    assert edited_parts(template, np.array([top, bottom])) == ("bottom", "top")
+
+
+def test_only_the_chosen_sub_latent_changes(tiny_model):
+    model, template = tiny_model
+    z = np.zeros(model.config.latent_size, np.float32)
+    result = edit(model, template, z, [Handle(_top_vertex(template), displacement=(0, 0, 4.0))], EditOptions(iterations=20))
+    top = model.config.part_slices()[template.parts.index("top")]
+    changed = np.nonzero(result.z != z)[0]
+    assert changed.size and changed.min() >= top.start and changed.max() < top.stop
+    assert result.parts == ("top",)
+    glob = edit(model, template, z, [Handle(_top_vertex(template), displacement=(0, 0, 4.0))],
+                EditOptions(iterations=20, scope="global"))
+    assert np.any(glob.z[: top.start] != 0) or np.any(glob.z[top.stop:] != 0)
+
+
+def test_metrics_on_a_hand_made_case(tiny_model):
+    """Zero iterations: nothing moves, the residual is the whole requested displacement."""
+    model, template = tiny_model
+    z = np.zeros(model.config.latent_size, np.float32)
+    result = edit(model, template, z, [Handle(_top_vertex(template), displacement=(0, 3.0, 4.0))],
+                  EditOptions(iterations=0))
+    assert result.delta_in == 0.0 and result.delta_out == 0.0
+    assert result.residual == pytest.approx(5.0, abs=1e-4)
+
+
+def test_optimization_reduces_the_loss_and_sequences_chain(tiny_model):
+    model, template = tiny_model
+    z = np.zeros(model.config.latent_size, np.float32)
+    v = _top_vertex(template)
+    results = edit_sequence(model, template, z, [[Handle(v, displacement=(0, 0, 3.0))],
+                                                [Handle(v, displacement=(0, 0, -1.0))]], EditOptions(iterations=30))
+    first, second = results
+    assert first.losses[-1] < first.losses[0]
+    assert first.residual < 3.0
+    # The second edit starts from the first one's face.
+    np.testing.assert_allclose(second.targets[0], first.verts[v] + [0, 0, -1.0], atol=1e-4)
