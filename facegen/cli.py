@@ -278,6 +278,42 @@ def sample(count, seed, out, model_name, temperature, picture, src):
         click.echo(f"wrote {picture}")
 
 
+@main.command("edit")
+@click.argument("recipe", type=click.Path(dir_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), help="Output folder (default: the recipe's 'out').")
+@click.option("--model", "model_name", help="Model folder or name (default: the recipe's 'model', then shape-ict).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output folder (only once the new one is complete).")
+@click.option("--no-pictures", is_flag=True, help="Skip the heat maps (faster).")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@_user_errors
+def edit_cmd(recipe, out, model_name, overwrite, no_pictures, src):
+    """Apply the edits of a YAML recipe: drag vertices, optimize only their parts' sub-latents.
+
+    Writes the edited meshes (OBJ), a heat map per edit and report.json / report.html with
+    delta_in, delta_out, handle residual, iterations and time per edit. The whole recipe is
+    checked before anything runs; nothing is written on an error. Schema: docs/editing.md.
+
+    \b
+    Examples:
+      facegen edit recipes/nose-and-lips.yaml
+      facegen edit recipes/nose-and-lips.yaml --out out/edits --overwrite
+    """
+    from .edit_recipe import parse_recipe
+    from .edit_report import run_recipe
+    from .model import load_shape_model
+    from .template import load_template
+
+    template = load_template(src)
+    parsed = parse_recipe(recipe, template, out=out)
+    model = load_shape_model(model_name or parsed.model, template)
+    report = run_recipe(parsed, model, template, overwrite=overwrite, pictures=not no_pictures)
+    s = report.get("summary")
+    if s:
+        click.echo(f"{s['edits']} edits: mean delta_in {s['delta_in_mm']:.2f} mm, delta_out {s['delta_out_mm']:.3f} mm, "
+                   f"residual {s['residual_mm']:.2f} mm, {1000 * s['seconds']:.0f} ms per edit")
+    click.echo(f"wrote {parsed.out} (report.html)")
+
+
 @main.group("eval")
 def eval_group():
     """Measure models: reconstruction error, sample realism and diversity."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -47,13 +48,18 @@ class Handle:
 
 @dataclass(frozen=True)
 class EditOptions:
+    SOLVERS: ClassVar[tuple[str, ...]] = ("adam",)
+
     iterations: int = 50
     lr: float = 0.1
     w_reg: float = 3.0
     scope: str = "part"  # "part": only the handles' parts' sub-latents (the method); "global": all of z
     regularize: bool = True
+    solver: str = "adam"  # Adam on eq. 2.7 as in the thesis
 
     def __post_init__(self):
+        if self.solver not in self.SOLVERS:
+            raise BadInputError(f"'{self.solver}', expected one of {', '.join(self.SOLVERS)}", key="solver")
         if self.scope not in ("part", "global"):
             raise BadInputError(f"'{self.scope}', expected 'part' or 'global'", key="scope")
         if self.iterations < 0:

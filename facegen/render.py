@@ -215,3 +215,45 @@ def contact_sheet(faces: np.ndarray, tris: np.ndarray, views=("front", "three_qu
             tile = draw_text(tile, labels[i], 8, 20, 16)
         tiles.append(tile)
     return grid(tiles, cols)
+
+
+# Light grey at zero keeps the shape readable where nothing moved; then yellow, orange, red, wine.
+_HEAT_ANCHORS = np.array([
+    [0.86, 0.86, 0.86],
+    [1.00, 0.86, 0.35],
+    [1.00, 0.55, 0.12],
+    [0.86, 0.18, 0.10],
+    [0.45, 0.00, 0.18],
+])
+
+
+def heat_colors(values: np.ndarray, vmax: float) -> np.ndarray:
+    """(V,) magnitudes -> (V, 3) colours in [0, 1], 0 grey .. vmax wine (values above clip)."""
+    t = np.clip(np.asarray(values, np.float64) / max(float(vmax), 1e-12), 0.0, 1.0) * (len(_HEAT_ANCHORS) - 1)
+    lo = np.minimum(np.floor(t).astype(int), len(_HEAT_ANCHORS) - 2)
+    w = (t - lo)[:, None]
+    return _HEAT_ANCHORS[lo] * (1 - w) + _HEAT_ANCHORS[lo + 1] * w
+
+
+def colorbar(height: int, vmax: float, unit: str = "mm", width: int = 110, size: int = 16) -> np.ndarray:
+    """A vertical scale for ``heat_colors``: vmax at the top, 0 at the bottom."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    top, bottom = 24, height - 24
+    ramp = heat_colors(np.linspace(vmax, 0.0, bottom - top), vmax)
+    img[top:bottom, 10:34] = (ramp[:, None, :] * 255).astype(np.uint8)
+    img = draw_text(img, f"{vmax:.2f} {unit}", 40, top + size // 2, size)
+    img = draw_text(img, f"{vmax / 2:.2f}", 40, (top + bottom) // 2 + size // 2, size)
+    return draw_text(img, f"0 {unit}", 40, bottom, size)
+
+
+def heat_map(verts: np.ndarray, tris: np.ndarray, values: np.ndarray, vmax: float | None = None,
+             views=("front", "side"), size: int = 320, title: str | None = None) -> np.ndarray:
+    """Displacement-magnitude picture like the thesis's figures 3.3-3.10: the mesh coloured by
+    ``values`` (V,) in each view, with a colour bar. vmax defaults to the largest value."""
+    vmax = float(np.max(values)) if vmax is None else float(vmax)
+    colors = heat_colors(values, vmax if vmax > 0 else 1.0)
+    tiles = [render(verts, tris, colors, Camera(view=v, width=size, height=size)) for v in views]
+    out = side_by_side(tiles + [colorbar(size, vmax)], gap=0)
+    if title:
+        out = draw_text(out, title, 8, 20, 16)
+    return out

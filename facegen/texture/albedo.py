@@ -1000,10 +1000,83 @@ class AlbedoSet:
     def files(self) -> list[Path]:
         return [self.path / item["file"] for item in self.meta["items"]]
 
+    @property
+    def tile_px(self) -> int:
+        return int(self.meta["tile_px"])
+
     def image(self, i: int, linear: bool = True) -> np.ndarray:
         """Item ``i``: (H, W, 3) float32 linear RGB, or the stored uint8 sRGB when not ``linear``."""
-        img = read_image(self.files[i])[..., :3]
+        path = self.files[i]
+        img = read_image(path)
+        want = (self.tile_px, 2 * self.tile_px)
+        if img.ndim != 3 or img.shape[:2] != want or img.shape[2] < 3 or img.dtype != np.uint8:
+            raise BadInputError(f"is {img.shape[1]}x{img.shape[0]} {img.dtype}, the set's {MANIFEST} says "
+                                f"{want[1]}x{want[0]} 8-bit RGB", path=path)
+        img = img[..., :3]
         return from_srgb8(img) if linear else img
+
+    def stack(self, tile_px: int) -> np.ndarray:
+        """All items at ``tile_px`` (training resolution): (N, tile_px, 2 tile_px, 3) uint8 sRGB.
+
+        Read from the set's stored stack ``train_<tile_px>.npy`` when it has one (memory-mapped,
+        read-only), otherwise made from the full-size PNGs by :func:`downsample_atlas` (slow for
+        big sets: store one with ``--train-size``).
+        """
+        tile_px = int(tile_px)
+        name = self.meta.get("stacks", {}).get(str(tile_px))
+        want = (len(self), tile_px, 2 * tile_px, 3)
+        if name:
+            path = self.path / name
+            if not path.exists():
+                raise MissingInputError(f"training stack listed in {MANIFEST} is missing", path=path)
+            try:
+                arr = np.load(path, mmap_mode="r", allow_pickle=False)
+            except (ValueError, OSError, EOFError) as e:
+                raise BadInputError(f"not a readable .npy stack ({e})", path=path) from None
+            if arr.shape != want or arr.dtype != np.uint8:
+                raise BadInputError(f"holds {arr.dtype} {tuple(arr.shape)}, expected uint8 {want}", path=path)
+            return arr
+        if tile_px > self.tile_px:
+            raise BadInputError(f"the set is {self.tile_px} px per tile; cannot make a {tile_px} px stack",
+                                path=self.path, key="tile_px")
+        out = np.empty(want, np.uint8)
+        for i in range(len(self)):
+            out[i] = to_srgb8(downsample_atlas(self.image(i), tile_px))
+        return out
+
+
+def stack_name(tile_px: int) -> str:
+    return f"train_{int(tile_px)}.npy"
+
+
+def downsample_atlas(image: np.ndarray, tile_px: int) -> np.ndarray:
+    """Shrink a linear-RGB atlas (H, 2H, C) to (tile_px, 2 tile_px, C) float32, filtering in linear light.
+
+    An integer factor is a box filter (each output texel the mean of its footprint, so gutters
+    and islands mix only at their edges); any other factor is antialiased bilinear.
+    """
+    import torch
+    import torch.nn.functional as F
+
+    image = np.asarray(image, dtype=np.float32)
+    h = image.shape[0]
+    if tile_px == h:
+        return image
+    if h % tile_px == 0:
+        f = h // tile_px
+        return image.reshape(tile_px, f, 2 * tile_px, f, -1).mean((1, 3))
+    t = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))[None]
+    t = F.interpolate(t, size=(tile_px, 2 * tile_px), mode="bilinear", antialias=True, align_corners=False)
+    return t[0].numpy().transpose(1, 2, 0).clip(0, 1)
+
+
+def _check_stack_px(train_px: int | None, tile_px: int | None, key: str = "train_px") -> None:
+    if train_px is None:
+        return
+    if int(train_px) < 4:
+        raise BadInputError(f"a training size must be at least 4, got {train_px}", key=key)
+    if tile_px is not None and int(train_px) > int(tile_px):
+        raise BadInputError(f"training size {train_px} is larger than the maps' {tile_px} px tiles", key=key)
 
 
 def item_name(seed: int, index: int) -> str:
@@ -1033,9 +1106,12 @@ def _write_manifest(folder: Path, meta: dict) -> None:
 
 def write_albedo_set(template, count: int, seed: int, out: str | os.PathLike, tile_px: int = 1024, *,
                      options: AlbedoOptions = AlbedoOptions(), overwrite: bool = False,
-                     progress: bool = True) -> AlbedoSet:
+                     progress: bool = True, train_px: int | None = None) -> AlbedoSet:
     """Write items 0..count-1 of set ``seed`` to ``out``: ``albedo_<seed>_<index>.png`` + ``albedo.json``.
 
+    ``train_px`` (None: none) also stores every item shrunk to that tile size
+    (:func:`downsample_atlas`) as one ``train_<train_px>.npy`` stack, (N, train_px, 2 train_px, 3)
+    uint8 sRGB, which the GAN trainer reads without decoding the full-size PNGs.
     The folder is staged beside ``out`` and renamed into place when complete (an existing
     folder is refused unless ``overwrite``). The manifest records every item's parameters.
     """
@@ -1045,16 +1121,24 @@ def write_albedo_set(template, count: int, seed: int, out: str | os.PathLike, ti
         raise BadInputError(f"expected a count of at least 1, got {count}", key="count")
     if int(tile_px) < 16:
         raise BadInputError(f"tile_px must be at least 16, got {tile_px}", key="tile_px")
+    _check_stack_px(train_px, tile_px)
     items = []
+    stack = None if train_px is None else np.empty((count, int(train_px), 2 * int(train_px), 3), np.uint8)
     with atomic_dir(out, overwrite=overwrite) as stage:
         for i in tqdm(range(count), desc="albedo maps", unit="map", disable=not progress):
             params = sample_albedo_params(seed, i, options)
             image = render_albedo(template, params, tile_px, options.gutter_px)
             name = item_name(seed, i)
             write_image(stage / name, to_srgb8(image))
+            if stack is not None:
+                stack[i] = to_srgb8(downsample_atlas(image, int(train_px)))
             items.append({"index": i, "file": name, "params": params.to_json()})
+        extra = {}
+        if stack is not None:
+            np.save(stage / stack_name(train_px), stack, allow_pickle=False)
+            extra["stacks"] = {str(int(train_px)): stack_name(train_px)}
         _write_manifest(stage, _manifest("procedural", template, count, int(tile_px), items, seed=int(seed),
-                                         options=options.to_json()))
+                                         options=options.to_json(), **extra))
     return load_albedo_set(out)
 
 
@@ -1102,15 +1186,16 @@ def _check_map(path: Path, image: np.ndarray, want: tuple[int, int] | None) -> N
 
 
 def import_albedo(folder: str | os.PathLike, out: str | os.PathLike, template, tile_px: int | None = None, *,
-                  overwrite: bool = False, progress: bool = True) -> AlbedoSet:
+                  overwrite: bool = False, progress: bool = True, train_px: int | None = None) -> AlbedoSet:
     """Import a studio's albedo atlases from ``folder`` into an albedo set at ``out``.
 
     Every non-hidden file in ``folder`` must be a .png, .exr, .tif or .tiff atlas in this
     module's layout: RGB or RGBA (alpha is dropped), width = 2 x height, all the same size (and
     ``tile_px`` high when given). Integer images are taken as sRGB-encoded and stored as they
     are (16-bit rounded to 8); float images (EXR, float TIFF) are taken as linear and encoded to
-    sRGB, values clipped to [0, 1]. The first file that breaks a rule is named in a
-    BadInputError, and nothing is written.
+    sRGB, values clipped to [0, 1]. Tiles must be at least ``train_px`` high; a
+    ``train_<train_px>.npy`` stack is stored as by :func:`write_albedo_set`. The first file
+    that breaks a rule is named in a BadInputError, and nothing is written.
     """
     from tqdm import tqdm
 
@@ -1123,13 +1208,18 @@ def import_albedo(folder: str | os.PathLike, out: str | os.PathLike, template, t
             raise BadInputError(f"not an albedo map (expected {', '.join(IMPORT_SUFFIXES)})", path=p)
     if not files:
         raise BadInputError(f"no albedo maps ({', '.join(IMPORT_SUFFIXES)}) in this folder", path=folder)
+    _check_stack_px(train_px, tile_px)
     want = (int(tile_px), 2 * int(tile_px)) if tile_px is not None else None
     items = []
+    stack = []
     with atomic_dir(out, overwrite=overwrite) as stage:
         for i, path in enumerate(tqdm(files, desc="importing albedo maps", unit="map", disable=not progress)):
             kind = _pixel_kind(path)
             image = read_image(path)
             _check_map(path, image, want)
+            if train_px is not None and image.shape[0] < int(train_px):
+                raise BadInputError(f"is {image.shape[1]}x{image.shape[0]}; tiles must be at least {train_px} px "
+                                    f"high (the training size)", path=path)
             want = image.shape[:2]
             rgb = image[..., :3]
             clipped = 0.0
@@ -1146,16 +1236,22 @@ def import_albedo(folder: str | os.PathLike, out: str | os.PathLike, template, t
                     encoded = np.round(np.clip(rgb, 0, 1) * 255).astype(np.uint8)
             name = f"albedo_import_{i}.png"
             write_image(stage / name, np.ascontiguousarray(encoded))
+            if train_px is not None:
+                stack.append(to_srgb8(downsample_atlas(from_srgb8(encoded), int(train_px))))
             items.append({"index": i, "file": name, "source_file": path.name,
                           "source_encoding": "linear (float)" if kind == "float" else "sRGB (integer)",
                           "source_channels": int(image.shape[2]), "clipped_fraction": round(clipped, 6)})
+        extra = {}
+        if train_px is not None:
+            np.save(stage / stack_name(train_px), np.stack(stack), allow_pickle=False)
+            extra["stacks"] = {str(int(train_px)): stack_name(train_px)}
         _write_manifest(stage, _manifest("import", template, len(files), int(want[0]), items,
-                                         folder=str(folder.resolve())))
+                                         folder=str(folder.resolve()), **extra))
     return load_albedo_set(out)
 
 
 __all__ = [
     "AlbedoOptions", "AlbedoParams", "AlbedoSet", "SurfaceNoise", "make_albedo", "render_albedo",
     "sample_albedo_params", "melanin_for_tone", "to_srgb8", "from_srgb8", "write_albedo_set",
-    "load_albedo_set", "import_albedo", "item_name", "albedo_picture",
+    "load_albedo_set", "import_albedo", "item_name", "albedo_picture", "downsample_atlas", "stack_name",
 ]

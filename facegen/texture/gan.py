@@ -1,0 +1,394 @@
+"""A StyleGAN2-style texture generator and discriminator for albedo atlases, small enough for a CPU.
+
+Written from the papers' descriptions (Karras et al., "Analyzing and Improving the Image
+Quality of StyleGAN", CVPR 2020, and "Training Generative Adversarial Networks with Limited
+Data", NeurIPS 2020); no code of NVIDIA's implementation is used.
+
+Generator ``G(z) -> image``:
+
+* **mapping network**: z (N, z_dim) normalized by its second moment, then ``mapping_layers``
+  equalized-learning-rate fully connected layers with leaky ReLU and a 0.01 learning-rate
+  multiplier, giving w (N, w_dim), broadcast to one w per synthesis layer (N, num_ws, w_dim).
+  A running mean ``w_avg`` (buffer) serves the truncation trick ``w_avg + psi (w - w_avg)``.
+* **synthesis network**: a learned constant (C, base_h, base_w) (non-square: base_w = base_h x
+  aspect, 4 x 8 for the 2:1 atlas), then one block per octave up to (height, width). A block
+  is [bilinear x2 upsample +] two modulated 3 x 3 convolutions and a modulated 1 x 1 to-RGB
+  layer whose output is added to the bilinearly upsampled RGB of the block before (the
+  "skip" generator). Each convolution is *modulated* by a per-layer affine style s = A(w)
+  (bias initialized to 1) and *demodulated*: output channel o is divided by
+  sqrt(sum_{i,k} (W_oik s_i)^2 + 1e-8), computed as (W^2 summed over k) @ s^2. We apply the
+  style to the activations and the demodulation to the outputs around a shared-weight
+  convolution (the paper's non-grouped form, exactly equivalent, and fast on a CPU). After each
+  convolution: per-pixel Gaussian **noise** times a learned per-layer strength, a bias, and
+  leaky ReLU (slope 0.2, gain sqrt 2).
+* Differences from the paper, to fit a CPU: 128-d z and w, a 4-layer mapping network,
+  channel counts min(channel_max, channel_base / h) (128 ... 16), bilinear instead of FIR
+  resampling, no path-length regularization.
+
+Discriminator: the residual form of the paper. From-RGB 1 x 1 at full size, then per octave
+two 3 x 3 convolutions, the second followed by 2 x 2 average pooling, plus a pooled 1 x 1 skip,
+summed with gain sqrt(1/2); at the base size a minibatch standard-deviation channel (groups of
+up to 4), a 3 x 3 convolution, a fully connected layer and a linear output logit (N, 1).
+
+Images are sRGB-encoded values mapped to [-1, 1], (N, 3, height, width).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import BadInputError
+
+LRELU_GAIN = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class GanConfig:
+    """Architecture of the texture GAN (stored in config.json; rebuilds the networks).
+
+    height, width:    output size (N, 3, height, width); width / height must be an integer
+                      aspect ratio and height = base_h x 2^k
+    z_dim, w_dim:     latent sizes
+    mapping_layers:   fully connected layers in the mapping network
+    channel_base, channel_max: channels at block height h are min(channel_max, channel_base // h)
+    base_h:           height of the learned constant (its width is base_h x aspect)
+    mapping_lr_mul:   learning-rate multiplier of the mapping network
+    mbstd_group:      minibatch standard-deviation group size in the discriminator
+    """
+
+    height: int = 128
+    width: int = 256
+    z_dim: int = 128
+    w_dim: int = 128
+    mapping_layers: int = 4
+    channel_base: int = 2048
+    channel_max: int = 128
+    base_h: int = 4
+    mapping_lr_mul: float = 0.01
+    mbstd_group: int = 4
+
+    def __post_init__(self):
+        if self.width % self.height or self.width < self.height:
+            raise BadInputError(f"width {self.width} must be a multiple of height {self.height}", key="width")
+        k = math.log2(self.height / self.base_h) if self.height >= self.base_h else -1
+        if k < 0 or k != int(k):
+            raise BadInputError(f"height {self.height} must be base_h ({self.base_h}) times a power of 2", key="height")
+        for name in ("z_dim", "w_dim", "mapping_layers", "channel_base", "channel_max", "mbstd_group"):
+            if getattr(self, name) < 1:
+                raise BadInputError(f"must be at least 1, got {getattr(self, name)}", key=name)
+
+    @property
+    def aspect(self) -> int:
+        return self.width // self.height
+
+    @property
+    def block_heights(self) -> list[int]:
+        """Heights of the synthesis blocks, base_h ... height."""
+        out, h = [], self.base_h
+        while h <= self.height:
+            out.append(h)
+            h *= 2
+        return out
+
+    def channels(self, h: int) -> int:
+        return max(1, min(self.channel_max, self.channel_base // h))
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict, path=None) -> "GanConfig":
+        fields = {f.name for f in dataclasses.fields(cls)}
+        extra = sorted(set(d) - fields)
+        if extra:
+            raise BadInputError(f"unknown key in the GAN architecture: {extra[0]}", path=path, key=f"gan.{extra[0]}")
+        return cls(**d)
+
+
+# --------------------------------------------------------------------------------------------
+# Equalized-learning-rate layers
+
+
+def _inference() -> bool:
+    return not torch.is_grad_enabled()
+
+
+class EqLinear(nn.Module):
+    """y = x W^T (lr_mul / sqrt(in)) + b lr_mul; weights stored as N(0, 1) / lr_mul."""
+
+    def __init__(self, in_features: int, out_features: int, bias_init: float = 0.0, lr_mul: float = 1.0,
+                 activation: bool = False):
+        super().__init__()
+        self.weight = nn.Parameter(torch.randn(out_features, in_features) / lr_mul)
+        self.bias = nn.Parameter(torch.full((out_features,), float(bias_init) / lr_mul))
+        self.gain = lr_mul / math.sqrt(in_features)
+        self.lr_mul = lr_mul
+        self.activation = activation
+
+    def forward(self, x):
+        """x: (N, in) -> (N, out)."""
+        y = F.linear(x, self.weight * self.gain, self.bias * self.lr_mul)
+        return F.leaky_relu(y, 0.2) * LRELU_GAIN if self.activation else y
+
+
+class EqConv(nn.Module):
+    """Equalized-learning-rate convolution (stride 1, same padding), optional 2 x 2 average pool after."""
+
+    def __init__(self, in_ch: int, out_ch: int, kernel: int, bias: bool = True, activation: bool = True,
+                 down: bool = False):
+        super().__init__()
+        self.weight = nn.Parameter(torch.randn(out_ch, in_ch, kernel, kernel))
+        self.bias = nn.Parameter(torch.zeros(out_ch)) if bias else None
+        self.gain = 1.0 / math.sqrt(in_ch * kernel * kernel)
+        self.activation = activation
+        self.down = down
+        self.pad = kernel // 2
+
+    def forward(self, x):
+        x = F.conv2d(x, self.weight * self.gain, self.bias, padding=self.pad)
+        if self.down:
+            x = F.avg_pool2d(x, 2)
+        return F.leaky_relu(x, 0.2) * LRELU_GAIN if self.activation else x
+
+
+# --------------------------------------------------------------------------------------------
+# Generator
+
+
+class MappingNetwork(nn.Module):
+    def __init__(self, cfg: GanConfig, num_ws: int):
+        super().__init__()
+        dims = [cfg.z_dim] + [cfg.w_dim] * cfg.mapping_layers
+        self.layers = nn.ModuleList(EqLinear(a, b, lr_mul=cfg.mapping_lr_mul, activation=True)
+                                    for a, b in zip(dims[:-1], dims[1:]))
+        self.num_ws = num_ws
+        self.register_buffer("w_avg", torch.zeros(cfg.w_dim))
+
+    def forward(self, z, psi: float = 1.0, update_avg_beta: float | None = None):
+        """z: (N, z_dim) -> ws (N, num_ws, w_dim)."""
+        x = z * torch.rsqrt(z.pow(2).mean(1, keepdim=True) + 1e-8)
+        for layer in self.layers:
+            x = layer(x)
+        if update_avg_beta is not None:
+            with torch.no_grad():
+                self.w_avg.copy_(x.detach().mean(0).lerp(self.w_avg, update_avg_beta))
+        if psi != 1.0:
+            x = self.w_avg.lerp(x, psi)
+        return x.unsqueeze(1).expand(-1, self.num_ws, -1)
+
+
+class ModulatedConv(nn.Module):
+    """Modulated (and optionally demodulated) convolution; ``up`` upsamples x2 bilinearly first."""
+
+    def __init__(self, in_ch: int, out_ch: int, kernel: int, w_dim: int, demodulate: bool = True, up: bool = False):
+        super().__init__()
+        self.affine = EqLinear(w_dim, in_ch, bias_init=1.0)
+        self.weight = nn.Parameter(torch.randn(out_ch, in_ch, kernel, kernel))
+        self.gain = 1.0 / math.sqrt(in_ch * kernel * kernel)
+        self.demodulate = demodulate
+        self.up = up
+        self.pad = kernel // 2
+
+    def forward(self, x, w):
+        """x: (N, in_ch, H, W), w: (N, w_dim) -> (N, out_ch, H', W')."""
+        styles = self.affine(w)  # (N, in)
+        weight = self.weight * self.gain
+        if self.up:
+            x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=False)
+        x = x * styles[:, :, None, None]
+        x = F.conv2d(x, weight, padding=self.pad)
+        if self.demodulate:
+            wsq = weight.pow(2).sum((2, 3))  # (out, in)
+            dcoefs = torch.rsqrt(styles.pow(2) @ wsq.t() + 1e-8)  # (N, out)
+            x = x.mul_(dcoefs[:, :, None, None]) if _inference() else x * dcoefs[:, :, None, None]
+        return x
+
+
+class SynthesisLayer(nn.Module):
+    def __init__(self, in_ch: int, out_ch: int, w_dim: int, size: tuple[int, int], up: bool = False):
+        super().__init__()
+        self.conv = ModulatedConv(in_ch, out_ch, 3, w_dim, up=up)
+        self.noise_strength = nn.Parameter(torch.zeros(()))
+        self.bias = nn.Parameter(torch.zeros(out_ch))
+        self.size = size  # (H, W) of the output
+        self.register_buffer("noise_const", torch.randn(1, 1, *size))
+
+    def forward(self, x, w, noise):
+        """noise: (N, 1, H, W), 'const' or None (fresh torch.randn)."""
+        x = self.conv(x, w)
+        if isinstance(noise, str):
+            noise = self.noise_const
+        elif noise is None:
+            noise = torch.randn(x.shape[0], 1, *self.size, device=x.device, dtype=x.dtype)
+        if _inference():  # the same arithmetic in place: these layers are memory-bound on a CPU
+            x.add_(noise * self.noise_strength).add_(self.bias[None, :, None, None])
+            return F.leaky_relu_(x, 0.2).mul_(LRELU_GAIN)
+        x = x + noise * self.noise_strength
+        return F.leaky_relu(x + self.bias[None, :, None, None], 0.2) * LRELU_GAIN
+
+
+class ToRGB(nn.Module):
+    def __init__(self, in_ch: int, w_dim: int):
+        super().__init__()
+        self.conv = ModulatedConv(in_ch, 3, 1, w_dim, demodulate=False)
+        self.bias = nn.Parameter(torch.zeros(3))
+
+    def forward(self, x, w):
+        return self.conv(x, w) + self.bias[None, :, None, None]
+
+
+class SynthesisBlock(nn.Module):
+    def __init__(self, in_ch: int, out_ch: int, w_dim: int, size: tuple[int, int], first: bool):
+        super().__init__()
+        self.first = first
+        if first:
+            self.const = nn.Parameter(torch.randn(out_ch, *size))
+            self.conv0 = None
+        else:
+            self.conv0 = SynthesisLayer(in_ch, out_ch, w_dim, size, up=True)
+        self.conv1 = SynthesisLayer(out_ch, out_ch, w_dim, size)
+        self.torgb = ToRGB(out_ch, w_dim)
+        self.num_conv = 1 if first else 2
+
+    def forward(self, x, img, ws, noises):
+        """ws: (N, num_conv + 1, w_dim) for this block's convolutions and to-RGB."""
+        k = 0
+        if self.first:
+            # channels-last activations run the convolutions about twice as fast on a CPU
+            x = self.const.unsqueeze(0).expand(ws.shape[0], -1, -1, -1).contiguous(memory_format=torch.channels_last)
+        else:
+            x = self.conv0(x, ws[:, 0], noises[0])
+            k = 1
+        x = self.conv1(x, ws[:, k], noises[k])
+        rgb = self.torgb(x, ws[:, k + 1])
+        if img is not None:
+            img = F.interpolate(img, scale_factor=2, mode="bilinear", align_corners=False)
+            rgb = rgb + img
+        return x, rgb
+
+
+class Generator(nn.Module):
+    """z (N, z_dim) -> images (N, 3, height, width) in about [-1, 1] (sRGB-encoded / 2 - 1)."""
+
+    def __init__(self, cfg: GanConfig):
+        super().__init__()
+        self.cfg = cfg
+        blocks, in_ch = [], 0
+        for j, h in enumerate(cfg.block_heights):
+            out_ch = cfg.channels(h)
+            blocks.append(SynthesisBlock(in_ch, out_ch, cfg.w_dim, (h, h * cfg.aspect), first=(j == 0)))
+            in_ch = out_ch
+        self.blocks = nn.ModuleList(blocks)
+        # w indices: block 0 uses [0, 1]; block j >= 1 uses [2j - 1, 2j, 2j + 1] (to-RGB shares the next conv's w).
+        self.num_ws = 2 * len(blocks)
+        self.mapping = MappingNetwork(cfg, self.num_ws)
+
+    def noise_shapes(self) -> list[tuple[int, int]]:
+        """(H, W) of each noise input, in layer order."""
+        out = []
+        for b in self.blocks:
+            out += [b.conv1.size] if b.first else [b.conv0.size, b.conv1.size]
+        return out
+
+    def make_noise(self, generators: list[torch.Generator]) -> list[torch.Tensor]:
+        """One noise tensor (N, 1, H, W) per layer, item n drawn from ``generators[n]`` only."""
+        per_item = [[torch.randn(1, 1, h, w, generator=g) for h, w in self.noise_shapes()] for g in generators]
+        return [torch.cat([items[k] for items in per_item]) for k in range(len(self.noise_shapes()))]
+
+    def synthesis(self, ws, noise=None):
+        """ws: (N, num_ws, w_dim); noise: list of (N, 1, H, W) per layer, 'const' or None (random)."""
+        x = img = None
+        layer = 0
+        w_index = 0
+        for b in self.blocks:
+            noises = [noise[layer + k] if isinstance(noise, list) else noise for k in range(b.num_conv)]
+            x, img = b(x, img, ws[:, w_index: w_index + b.num_conv + 1], noises)
+            layer += b.num_conv
+            w_index += b.num_conv
+        return img
+
+    def forward(self, z, psi: float = 1.0, noise=None, update_avg_beta: float | None = None):
+        """z: (N, z_dim) -> (N, 3, height, width)."""
+        if z.ndim != 2 or z.shape[1] != self.cfg.z_dim:
+            raise ValueError(f"expected z of shape (N, {self.cfg.z_dim}), got {tuple(z.shape)}")
+        ws = self.mapping(z, psi, update_avg_beta)
+        return self.synthesis(ws, noise)
+
+
+# --------------------------------------------------------------------------------------------
+# Discriminator
+
+
+class DBlock(nn.Module):
+    def __init__(self, in_ch: int, out_ch: int):
+        super().__init__()
+        self.conv0 = EqConv(in_ch, in_ch, 3)
+        self.conv1 = EqConv(in_ch, out_ch, 3, down=True)
+        self.skip = EqConv(in_ch, out_ch, 1, bias=False, activation=False, down=True)
+
+    def forward(self, x):
+        return (self.skip(x) + self.conv1(self.conv0(x))) * math.sqrt(0.5)
+
+
+class Discriminator(nn.Module):
+    """images (N, 3, height, width) -> logits (N, 1)."""
+
+    def __init__(self, cfg: GanConfig):
+        super().__init__()
+        self.cfg = cfg
+        heights = cfg.block_heights[::-1]  # height ... base_h
+        self.fromrgb = EqConv(3, cfg.channels(heights[0]), 1)
+        self.blocks = nn.ModuleList(DBlock(cfg.channels(h), cfg.channels(h // 2)) for h in heights[:-1])
+        c = cfg.channels(cfg.base_h)
+        self.conv = EqConv(c + 1, c, 3)
+        self.fc = EqLinear(c * cfg.base_h * cfg.base_h * cfg.aspect, c, activation=True)
+        self.out = EqLinear(c, 1)
+
+    def minibatch_std(self, x):
+        n, c, h, w = x.shape
+        g = min(self.cfg.mbstd_group, n)
+        while n % g:
+            g -= 1
+        y = x.reshape(g, n // g, c, h, w)
+        y = (y - y.mean(0)).pow(2).mean(0).add(1e-8).sqrt().mean((1, 2, 3))  # (n // g,)
+        y = y.reshape(1, n // g, 1, 1, 1).expand(g, -1, 1, h, w).reshape(n, 1, h, w)
+        return torch.cat([x, y], 1)
+
+    def forward(self, img):
+        cfg = self.cfg
+        if img.ndim != 4 or tuple(img.shape[1:]) != (3, cfg.height, cfg.width):
+            raise ValueError(f"expected images (N, 3, {cfg.height}, {cfg.width}), got {tuple(img.shape)}")
+        x = self.fromrgb(img.contiguous(memory_format=torch.channels_last))
+        for b in self.blocks:
+            x = b(x)
+        x = self.conv(self.minibatch_std(x))
+        return self.out(self.fc(x.flatten(1)))
+
+
+def count_params(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+# --------------------------------------------------------------------------------------------
+# Per-item randomness
+
+
+def item_generator(seed: int, index: int) -> torch.Generator:
+    """A torch generator seeded from (seed, index) only (numpy SeedSequence, 63 bits)."""
+    state = np.random.SeedSequence([int(seed), int(index)]).generate_state(2, np.uint32)
+    return torch.Generator().manual_seed(int(state[0]) << 31 | int(state[1]) >> 1)
+
+
+def item_inputs(G: Generator, seed: int, indices) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """z (N, z_dim) and per-layer noise for items ``indices`` of ``seed``; each item's draws
+    come from its own generator, z first, then the noise maps in layer order."""
+    gens = [item_generator(seed, i) for i in indices]
+    z = torch.stack([torch.randn(G.cfg.z_dim, generator=g) for g in gens])
+    return z, G.make_noise(gens)
