@@ -382,6 +382,58 @@ def eval_samples(model_name, data, count, seed, json_out, src):
         _write_json(json_out, {"model": str(model.source), "data": str(data), **r})
 
 
+@eval_group.command("ablation")
+@click.option("--model", "model_name", help=MODEL_HELP)
+@click.option("--no-contrastive", "nocon_name", help="Model trained without the contrastive loss (method d).")
+@click.option("--coma", "coma_name", help="CoMA-style global VAE (baseline).")
+@click.option("--data", type=click.Path(), required=True,
+              help="Dataset: base faces from its validation split, the linear baseline from its training split.")
+@click.option("--faces", type=click.IntRange(min=1), default=4, show_default=True, help="Base faces (validation items).")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for ablation.md / .csv / .json.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@_user_errors
+def eval_ablation(model_name, nocon_name, coma_name, data, faces, out, src):
+    """Table 3.1 of the thesis: a fixed suite of edits (3 per part) on several base faces by each
+    method: (a) full, (b) no regularization, (c) global optimization, (d) no contrastive loss,
+    a linear PCA model, and the CoMA-style VAE. Mean delta_in, delta_out, residual (mm), ms per edit.
+
+    \b
+    Examples:
+      facegen eval ablation --data data/ict1000 --out out/ablation
+      facegen eval ablation --data data/ict1000 --no-contrastive models/shape-ict-nocon \\
+          --coma models/shape-ict-coma --out docs/ablation
+    """
+    from pathlib import Path
+
+    import numpy as np
+
+    from .ablation import run_ablation, table_csv, table_markdown
+    from .data import load_dataset
+    from .errors import BadInputError
+    from .io.atomic import atomic_write_bytes
+    from .model import load_shape_model
+
+    dataset = load_dataset(data)
+    template = dataset.template(src)
+    model = load_shape_model(model_name, template)
+    nocon = load_shape_model(nocon_name, template) if nocon_name else None
+    coma = load_shape_model(coma_name, template) if coma_name else None
+    train_idx, val_idx = dataset.split(float(getattr(model, "training_val_fraction", 0.2)))
+    if faces > len(val_idx):
+        raise BadInputError(f"the validation split has {len(val_idx)} faces", key="--faces")
+    base = np.asarray(dataset.vertices[val_idx[:faces]], np.float64)
+    rows = run_ablation(template, base, np.asarray(dataset.vertices[train_idx]), model, no_contrastive=nocon, coma=coma)
+    md = table_markdown(rows)
+    click.echo(md)
+    out = Path(out)
+    meta = {"model": str(model.source), "no_contrastive": str(nocon.source) if nocon else None,
+            "coma": str(coma.source) if coma else None, "data": str(data), "faces": faces, "rows": rows}
+    atomic_write_bytes(out / "ablation.md", md.encode())
+    atomic_write_bytes(out / "ablation.csv", table_csv(rows).encode())
+    atomic_write_bytes(out / "ablation.json", (json.dumps(meta, indent=1) + "\n").encode())
+    click.echo(f"wrote {out}/ablation.md, .csv, .json")
+
+
 def _write_json(path, body) -> None:
     from .io.atomic import atomic_write_bytes
 

@@ -69,16 +69,68 @@ class _Layer:
         self.n = self.lap.shape[0]
         if up is None:
             self.up = self.up_t = None
+            self.n_in = self.n
         else:
             self.up = up.matrix
             self.up_t = up.matrix if up.symmetric else up.matrix_t
+            self.n_in = self.up.shape[1]
+
+
+class _PrimalBuffers:
+    """Preallocated activations of the B = 1 pass (forward and backward).
+
+    Fresh multi-MB temporaries cost page faults at every call, more than the arithmetic on
+    them; here every big tensor is written in place. Clenshaw runs in place on the mixing's
+    output: b_k overwrites c_k (a column block of a (V, K * C) buffer); sparse and dense
+    products take and write such strided blocks directly (BLAS / MKL leading dimensions).
+    """
+
+    def __init__(self, dec: "FrozenDecoder"):
+        n_c, c0 = dec.coarse
+        self.a0 = torch.empty(n_c * c0)  # FC pre-activation, then (in place) its ELU
+        self.pre, self.mix, self.c, self.stack, self.t, self.up_t, self.dtmp = [], [], [], [], [], [], []
+        for layer in dec.layers:
+            width = layer.K * layer.c_out
+            self.pre.append(torch.empty(layer.n_in, width) if layer.up is not None else None)
+            mix = torch.empty(layer.n, width)
+            stack = torch.empty(layer.n, width)
+            self.mix.append(mix)
+            self.stack.append(stack)
+            self.c.append([mix[:, k * layer.c_out:(k + 1) * layer.c_out] for k in range(layer.K)])
+            self.t.append([stack[:, k * layer.c_out:(k + 1) * layer.c_out] for k in range(layer.K)])
+            self.up_t.append(torch.empty(layer.n_in, width) if layer.up is not None else None)
+            self.dtmp.append(torch.empty(layer.n_in, layer.c_in))
+        self.de0 = torch.empty(n_c, c0)
+        self.r = torch.empty(dec.n_verts, 3)
+        self.g = torch.empty(dec.n_verts, 3)
+
+
+class _TangentBuffers:
+    """Preallocated activations of the batched pass with B = 1 + n slots (primal, tangents)."""
+
+    def __init__(self, dec: "FrozenDecoder", batch: int):
+        n_c, c0 = dec.coarse
+        self.batch = batch
+        self.x0 = torch.empty(n_c, batch, c0)
+        self.pre, self.mix, self.c, self.rot, self.y, self.dtmp = [], [], [], [], [], []
+        for layer in dec.layers:
+            width = layer.K * layer.c_out
+            self.pre.append(torch.empty(layer.n_in * batch, width) if layer.up is not None else None)
+            mix = torch.empty(layer.n, batch * width)
+            self.mix.append(mix)
+            self.c.append([mix.view(layer.n, batch, layer.K, layer.c_out)[:, :, k] for k in range(layer.K)])
+            self.rot.append([torch.empty(layer.n, batch, layer.c_out) for _ in range(3)])
+            self.y.append(torch.empty(layer.n, batch, layer.c_out))
+            self.dtmp.append(torch.empty(layer.n_in, layer.c_in))
 
 
 class FrozenDecoder:
     """The model's decoder as fixed tensors, with a hand-written forward, backward and JVP.
 
-    Activations are (V, B, C) tensors (B = 1 for the primal pass; B = 1 + n tangents for the
-    Jacobian). Outputs are normalized positions; ``std`` / ``mean_face`` give mm.
+    Computes ``model.decoder`` (FC, ELU, then per level: ChebConv, ELU, up-sampling, ...,
+    final ChebConv) on one latent, in normalized units; ``std`` / ``mean_face`` give mm.
+    Not thread-safe: the passes write preallocated buffers, and the primal pass's outputs
+    (views into them) are valid until its next call.
     """
 
     def __init__(self, model):
@@ -89,112 +141,134 @@ class FrozenDecoder:
         self.fc_weight = dec.fc.weight.detach()  # (n_coarse * C_0, Z)
         self.fc_bias = dec.fc.bias.detach()
         self.layers = [_Layer(conv, dec.ups[i - 1] if i > 0 else None) for i, conv in enumerate(dec.convs)]
+        if self.layers[0].n_in != self.coarse[0] or self.layers[0].c_in != self.coarse[1]:
+            raise ValueError("the first convolution does not match the FC output")
         self.std = float(model.std)
         self.mean_face = model.mean_face.detach()
         self.n_verts = self.mean_face.shape[0]
         self.latent_size = self.fc_weight.shape[1]
+        self._primal: _PrimalBuffers | None = None
+        self._tangent: dict[int, _TangentBuffers] = {}
 
-    # ---- forward -------------------------------------------------------------------------
+    def primal_buffers(self) -> _PrimalBuffers:
+        if self._primal is None:
+            self._primal = _PrimalBuffers(self)
+        return self._primal
+
     def fc(self, z: torch.Tensor) -> torch.Tensor:
         """z (Z,) -> the FC pre-activation (n_coarse * C_0,)."""
         return torch.addmv(self.fc_bias, self.fc_weight, z)
 
-    @staticmethod
-    def _clenshaw(c: torch.Tensor, lap: torch.Tensor, K: int) -> torch.Tensor:
-        """c (V, B, K, C) mixed coefficients (any strides) -> sum_k T_k(L) c_k, (V, B, C).
+    # ---- the B = 1 pass ------------------------------------------------------------------
+    def forward(self, h0: torch.Tensor, w: torch.Tensor, dz: torch.Tensor) -> torch.Tensor:
+        """Output (V, 3) normalized for the FC pre-activation h0 + w @ dz (w: the free columns).
 
-        b_k = c_k + 2 L b_{k+1} - b_{k+2}, y = c_0 + L b_1 - b_2 (as ``cheb_conv``).
+        The result is a view into the buffers; ``backward`` uses what this pass left there.
         """
-        n, batch, _, ch = c.shape
-        if K == 1:
-            return c[:, :, 0].contiguous()
-        b1 = c[:, :, K - 1].contiguous()
-        b2 = None
-        for k in range(K - 2, 0, -1):
-            if b2 is None:
-                if batch == 1:  # a strided 2-D view of c_k serves as addmm's input directly
-                    b = torch.addmm(c[:, 0, k], lap, b1.view(n, ch), alpha=2.0).view(n, 1, ch)
-                else:
-                    b = torch.add(c[:, :, k], torch.mm(lap, b1.view(n, batch * ch)).view(n, batch, ch), alpha=2.0)
-            else:
-                b = torch.addmm((c[:, :, k] - b2).view(n, batch * ch), lap, b1.view(n, batch * ch),
-                                alpha=2.0).view(n, batch, ch)
-            b1, b2 = b, b1
-        base = c[:, :, 0] if b2 is None else c[:, :, 0] - b2
-        if batch == 1 or b2 is not None:
-            return torch.addmm(base.reshape(n, batch * ch), lap, b1.view(n, batch * ch)).view(n, batch, ch)
-        return base + torch.mm(lap, b1.view(n, batch * ch)).view(n, batch, ch)
-
-    def _conv(self, layer: _Layer, e: torch.Tensor) -> torch.Tensor:
-        """e (V_in, B, C_in) (before up-sampling) -> the layer's output (V, B, C_out), no bias."""
-        n_in, batch, _ = e.shape
-        width = layer.K * layer.c_out
-        mixed = torch.mm(e.view(n_in * batch, layer.c_in), layer.wcat)  # mix first: fewer channels to move
-        if layer.up is not None:
-            mixed = torch.mm(layer.up, mixed.view(n_in, batch * width))
-        return self._clenshaw(mixed.view(layer.n, batch, layer.K, layer.c_out), layer.lap, layer.K)
-
-    def forward_from_fc(self, a0: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """a0 (n_coarse * C_0,) FC pre-activation -> output (V, 3) normalized, saved ELU outputs.
-
-        saved[i] is the input of convolution i (before its up-sampling), for the backward pass.
-        """
-        e = F.elu(a0).view(self.coarse[0], 1, self.coarse[1])
-        saved = []
+        ws = self.primal_buffers()
+        e = torch.addmv(h0, w, dz, out=ws.a0)
+        F.elu_(e)
+        e = e.view(self.coarse)
         last = len(self.layers) - 1
         for i, layer in enumerate(self.layers):
-            saved.append(e)
-            y = self._conv(layer, e)
+            # channel mixing first (and before up-sampling): the sparse products then run on
+            # C_out channels, and up-sampling on the coarser level
+            if layer.up is None:
+                torch.mm(e, layer.wcat, out=ws.mix[i])
+            else:
+                torch.mm(e, layer.wcat, out=ws.pre[i])
+                torch.mm(layer.up, ws.pre[i], out=ws.mix[i])
+            c = ws.c[i]
+            # Clenshaw in place: b_k = c_k + 2 L b_{k+1} - b_{k+2}; y = c_0 + L b_1 - b_2
+            for k in range(layer.K - 2, -1, -1):
+                if k + 2 < layer.K:
+                    c[k].sub_(c[k + 2])
+                c[k].addmm_(layer.lap, c[k + 1], alpha=2.0 if k else 1.0)
+            y = c[0]
             if layer.bias is not None:
-                y = y.add_(layer.bias)
+                y.add_(layer.bias)
             if i < last:
-                e = F.elu(y)
-        return y.view(y.shape[0], y.shape[2]), saved
+                F.elu_(y)
+                e = y
+        return y
 
-    def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """z (Z,) -> verts (V, 3) mm; equals ``model.decode(z[None])[0]`` up to round-off."""
-        y, _ = self.forward_from_fc(self.fc(z))
-        return torch.add(self.mean_face, y, alpha=self.std)
+    def grad_output_buffer(self) -> torch.Tensor:
+        """Where the caller writes d loss / d output (V, 3) before ``backward``."""
+        return self.primal_buffers().t[-1][0]
 
-    # ---- backward ------------------------------------------------------------------------
-    @staticmethod
-    def _cheb_stack(g: torch.Tensor, lap: torch.Tensor, K: int) -> torch.Tensor:
-        """g (V, C) -> [T_0(L) g, ..., T_{K-1}(L) g] as (V, K * C): the gradient of the mixed
-        coefficients (L symmetric), laid out like the mixing's output."""
-        ts = [g]
-        if K > 1:
-            ts.append(torch.mm(lap, g))
-        for k in range(2, K):
-            ts.append(torch.addmm(ts[k - 2], lap, ts[k - 1], beta=-1.0, alpha=2.0))
-        return torch.cat(ts, 1)
-
-    def backward_to_fc(self, grad_y: torch.Tensor, saved: list[torch.Tensor]) -> torch.Tensor:
-        """grad_y (V, 3) w.r.t. the normalized output -> gradient w.r.t. the FC pre-activation,
-        (n_coarse * C_0,)."""
-        g = grad_y
+    def backward(self) -> torch.Tensor:
+        """The gradient w.r.t. the FC pre-activation (n_coarse * C_0,), from the gradient in
+        ``grad_output_buffer()`` and the last ``forward``'s saved activations."""
+        ws = self.primal_buffers()
         for i in range(len(self.layers) - 1, -1, -1):
             layer = self.layers[i]
-            t = self._cheb_stack(g.contiguous(), layer.lap, layer.K)
+            t = ws.t[i]
+            # d loss / d c_k = T_k(L)^T dy = T_k(L) dy (L symmetric): the three-term recurrence
+            # on C_out channels, written where the mixing's gradient expects it
+            if layer.K > 1:
+                torch.mm(layer.lap, t[0], out=t[1])
+            for k in range(2, layer.K):
+                torch.addmm(t[k - 2], layer.lap, t[k - 1], beta=-1.0, alpha=2.0, out=t[k])
+            src = ws.stack[i]
             if layer.up_t is not None:
-                t = torch.mm(layer.up_t, t)
-            e = saved[i].view(saved[i].shape[0], layer.c_in)
-            g = torch.mm(t, layer.wcat_t)
-            # ELU'(x) = 1 where x > 0, exp(x) = elu(x) + 1 elsewhere: from the saved output.
-            g.mul_(e.clamp(max=0.0).add_(1.0))
-        return g.view(-1)
+                torch.mm(layer.up_t, src, out=ws.up_t[i])
+                src = ws.up_t[i]
+            target = ws.de0 if i == 0 else ws.t[i - 1][0]
+            torch.mm(src, layer.wcat_t, out=target)
+            # ELU'(x) = 1 where x > 0, exp(x) = elu(x) + 1 elsewhere: from the saved output e.
+            e = ws.a0.view(self.coarse) if i == 0 else ws.c[i - 1][0]
+            torch.clamp(e, max=0.0, out=ws.dtmp[i])
+            target.addcmul_(target, ws.dtmp[i])
+        return ws.de0.view(-1)
 
-    # ---- forward-mode Jacobian -----------------------------------------------------------
-    def jacobian_from_fc(self, a0: torch.Tensor, tangents: torch.Tensor) -> torch.Tensor:
-        """a0 (n_coarse * C_0,) and tangents (n_coarse, n, C_0) of it -> (V, 1 + n, 3):
-        slot 0 the normalized output, slots 1.. its directional derivatives (one batched pass)."""
-        n_c, c0 = self.coarse
-        x = torch.cat([a0.view(n_c, 1, c0), tangents], 1)  # pre-activations, primal first
-        for layer in self.layers:
-            prim = F.elu(x[:, :1])
-            tan = x[:, 1:] * (prim.clamp(max=0.0) + 1.0)  # tangents scale by ELU'(x)
-            x = self._conv(layer, torch.cat([prim, tan], 1))
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """z (Z,) -> verts (V, 3) mm, a new tensor; equals ``model.decode(z[None])[0]`` up to
+        round-off."""
+        y = self.forward(self.fc(z), self.fc_weight[:, :0], z[:0])
+        return torch.add(self.mean_face, y, alpha=self.std)
+
+    # ---- the batched pass: output and Jacobian --------------------------------------------
+    def jacobian(self, a0: torch.Tensor, tangents: torch.Tensor) -> torch.Tensor:
+        """FC pre-activation a0 (n_coarse * C_0,) and n tangents of it (n_coarse, n, C_0) ->
+        (V, 1 + n, 3) normalized: slot 0 the output, slots 1.. its directional derivatives,
+        in one batched pass (forward mode). The result is a view into the buffers."""
+        batch = 1 + tangents.shape[1]
+        if batch not in self._tangent:
+            self._tangent[batch] = _TangentBuffers(self, batch)
+        ws = self._tangent[batch]
+        x = ws.x0
+        x[:, 0].copy_(a0.view(self.coarse))
+        x[:, 1:].copy_(tangents)
+        for i, layer in enumerate(self.layers):
+            prim = x[:, 0]
+            F.elu_(prim)
+            dt = torch.clamp(prim, max=0.0, out=ws.dtmp[i])
+            x[:, 1:].addcmul_(x[:, 1:], dt.unsqueeze(1))  # tangents times ELU' = elu(x).clamp(max=0) + 1
+            width = layer.K * layer.c_out
+            flat = x.view(-1, layer.c_in)
+            if layer.up is None:
+                torch.mm(flat, layer.wcat, out=ws.mix[i].view(-1, width))
+            else:
+                torch.mm(flat, layer.wcat, out=ws.pre[i])
+                torch.mm(layer.up, ws.pre[i].view(layer.n_in, batch * width), out=ws.mix[i])
+            # Clenshaw; c_k are strided (V, B, C) views, so b_k rotates through three buffers
+            c, rot, y = ws.c[i], ws.rot[i], ws.y[i]
+            n, bc = layer.n, batch * layer.c_out
+            if layer.K == 1:
+                y.copy_(c[0])
+            else:
+                b1, b2 = rot[0].copy_(c[layer.K - 1]), None
+                for s, k in enumerate(range(layer.K - 2, -1, -1), start=1):
+                    out = y if k == 0 else rot[s % 3]
+                    if b2 is None:
+                        out.copy_(c[k])
+                    else:
+                        torch.sub(c[k], b2, out=out)
+                    out.view(n, bc).addmm_(layer.lap, b1.view(n, bc), alpha=2.0 if k else 1.0)
+                    b1, b2 = out, b1
             if layer.bias is not None:
-                x[:, 0].add_(layer.bias)  # the bias moves the primal only
+                y[:, 0].add_(layer.bias)  # the bias moves the primal only
+            x = y
         return x
 
 

@@ -53,12 +53,17 @@ def load_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, t
     state = {"state": {}, "param_groups": []}
     for group, saved in zip(own["param_groups"], meta["param_groups"]):
         state["param_groups"].append({**saved, "params": group["params"]})
+    params = [p for g in opt.param_groups for p in g["params"]]
     for name, t in tensors.items():
         head, idx, key = name.split("/", 2) if name.count("/") >= 2 else (None, None, None)
         if head != prefix:
             continue
         entry = state["state"].setdefault(int(idx), {})
-        entry[key] = t.reshape(()) if key == "step" else t
+        if key == "step":
+            t = t.reshape(())
+        elif t.numel() == params[int(idx)].numel():
+            t = t.reshape(params[int(idx)].shape)  # 0-d moments were stored as (1,)
+        entry[key] = t
     opt.load_state_dict(state)
 
 

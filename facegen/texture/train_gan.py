@@ -130,7 +130,7 @@ def d_step(s: _State, real: torch.Tensor, cfg: GanTrainConfig) -> dict:
     s.opt_d.step()
     if cfg.ada:
         s.ada.observe(logits_real)
-    out = {"loss_d": float(loss), "real_sign": float(torch.sign(logits_real.detach()).mean())}
+    out = {"loss_d": float(loss.detach()), "real_sign": float(torch.sign(logits_real.detach()).mean())}
     if cfg.r1_gamma > 0 and s.step % cfg.r1_interval == 0:
         x = real.detach().requires_grad_(True)
         logits = s.D(augment(x, p, s.gen))
@@ -139,7 +139,7 @@ def d_step(s: _State, real: torch.Tensor, cfg: GanTrainConfig) -> dict:
         s.opt_d.zero_grad(set_to_none=True)
         (penalty * (cfg.r1_gamma / 2) * cfg.r1_interval).backward()
         s.opt_d.step()
-        out["r1"] = float(penalty)
+        out["r1"] = float(penalty.detach())
     return out
 
 
@@ -155,7 +155,7 @@ def g_step(s: _State, cfg: GanTrainConfig) -> dict:
     s.opt_g.step()
     s.D.requires_grad_(True)
     update_ema(s, cfg)
-    return {"loss_g": float(loss)}
+    return {"loss_g": float(loss.detach())}
 
 
 def update_ema(s: _State, cfg: GanTrainConfig) -> None:

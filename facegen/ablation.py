@@ -1,0 +1,184 @@
+"""The thesis's ablation (Table 3.1): one fixed suite of edits run by several methods.
+
+Methods, each on the same handles and base faces (validation faces of a dataset):
+  (a) full method: part-scope latent optimization with regularization, default model
+  (b) no regularization (w_reg = 0)
+  (c) global optimization (every sub-latent free)
+  (d) the same method on a model trained without the contrastive loss
+  linear: PCA of the training faces with as many components as the latent, the edit solved by
+          regularized least squares (the L2 analogue of eq. 2.7, closed form)
+  CoMA:   the global-encoder VAE with the same optimizer (its latent has no parts: global scope)
+
+The suite is built from the template alone (no hand-picked indices), so it exists for a
+studio's template too: per part, three handles on vertices at least three rings inside the part,
+mirrored for paired parts.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .edit import EditOptions, Handle, edit, edited_parts, resolve_handles
+
+INTERIOR_RINGS = 3
+
+
+@dataclass(frozen=True)
+class SuiteEdit:
+    name: str
+    part: str
+    handle: Handle
+
+
+def _interior(template, part: str, rings: int) -> np.ndarray:
+    """Vertices of ``part`` at least ``rings`` edges away from any other part."""
+    inside = template.parts.mask(part)
+    outside = (~inside).astype(np.float64)
+    adj = template.adjacency
+    near = outside.copy()
+    for _ in range(rings):
+        near = np.minimum(near + adj @ near, 1.0)
+    keep = inside & (near == 0)
+    return np.nonzero(keep)[0] if keep.any() else np.nonzero(inside)[0]
+
+
+def edit_suite(template) -> list[SuiteEdit]:
+    """Three edits per part: push out along the normal at the part's middle, lift its top,
+    pull its front sideways (paired parts: the left piece, mirrored; 3-5 mm)."""
+    from .render import vertex_normals
+
+    normals = vertex_normals(template.verts, template.tris)
+    center = template.verts.mean(0)
+    suite = []
+    for i, part in enumerate(template.parts.names):
+        cand = _interior(template, part, INTERIOR_RINGS)
+        paired = template.parts.paired[i]
+        if paired:
+            cand = cand[template.verts[cand, 0] > 0]  # +x is the subject's left
+        # Outer surface only: lid, lip and nostril insides face into their cavities.
+        radial = template.verts[cand] - center
+        facing = (normals[cand] * radial).sum(1) > 0.3 * np.linalg.norm(radial, axis=1)
+        cand = cand[facing] if facing.any() else cand
+        pos = template.verts[cand]
+        middle = cand[np.argmin(np.linalg.norm(pos - pos.mean(0), axis=1))]
+        top = cand[np.argmax(pos[:, 1])]
+        if paired:
+            third = ("sideways", cand[np.argmax(pos[:, 0])], (3.0, 0.0, 0.0))
+        else:
+            third = ("forward", cand[np.argmax(pos[:, 2])], (0.0, 0.0, 3.0))
+        picks = [("out", middle, tuple(float(c) for c in 4.0 * normals[middle])), ("up", top, (0.0, 3.0, 0.0)), third]
+        for label, v, d in picks:
+            suite.append(SuiteEdit(f"{part} {label}", part, Handle(int(v), displacement=d, symmetric=paired)))
+    return suite
+
+
+@dataclass
+class LinearModel:
+    """PCA of training faces: verts = mean + coeffs @ basis, basis (K, 3V) orthonormal rows."""
+
+    mean: np.ndarray  # (V, 3)
+    basis: np.ndarray  # (K, 3V)
+
+    @classmethod
+    def fit(cls, verts: np.ndarray, components: int) -> "LinearModel":
+        x = np.asarray(verts, np.float64).reshape(len(verts), -1)
+        mean = x.mean(0)
+        _, _, vt = np.linalg.svd(x - mean, full_matrices=False)
+        return cls(mean.reshape(-1, 3), vt[:components])
+
+    def encode(self, verts: np.ndarray) -> np.ndarray:
+        return self.basis @ (np.asarray(verts, np.float64).ravel() - self.mean.ravel())
+
+    def decode(self, coeffs: np.ndarray) -> np.ndarray:
+        return self.mean + (coeffs @ self.basis).reshape(-1, 3)
+
+
+def linear_edit(lm: LinearModel, template, base: np.ndarray, handles: list[Handle], w_reg: float = 3.0) -> dict:
+    """Minimize mean_h ||v_h - c_h||^2 + w_reg * mean_{others, xyz} (change)^2 over the PCA
+    coefficients: a K x K linear system (the basis is orthonormal, so B^T B = I)."""
+    start = time.perf_counter()
+    c0 = lm.encode(base)
+    face0 = lm.decode(c0)
+    vertices, targets = resolve_handles(template, handles, face0)
+    cols = (3 * vertices[:, None] + np.arange(3)).ravel()
+    a_h = lm.basis[:, cols].T  # (3H, K)
+    d = (targets - face0[vertices]).ravel()
+    n_h, n_o = len(vertices), 3 * (template.n_verts - len(vertices))
+    gram_h = a_h.T @ a_h
+    lhs = gram_h / n_h + w_reg * (np.eye(len(c0)) - gram_h) / n_o
+    dc = np.linalg.solve(lhs, a_h.T @ d / n_h)
+    face = lm.decode(c0 + dc)
+    return _metrics(template, face0, face, vertices, targets, time.perf_counter() - start)
+
+
+def _metrics(template, face0, face, vertices, targets, seconds) -> dict:
+    parts = edited_parts(template, vertices)
+    inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
+    moved = np.linalg.norm(face - face0, axis=1)
+    return {"delta_in": float(moved[inside].mean()), "delta_out": float(moved[~inside].mean()),
+            "residual": float(np.linalg.norm(face[vertices] - targets, axis=1).mean()), "seconds": seconds}
+
+
+def _vae_edit(model, template, base: np.ndarray, handles, options: EditOptions) -> dict:
+    with torch.no_grad():
+        z, _ = model.encode(torch.as_tensor(base, dtype=torch.float32)[None])
+        face0 = model.decode(z)[0].numpy().astype(np.float64)
+    r = edit(model, template, z[0].numpy(), handles, options)
+    return _metrics(template, face0, r.verts, r.vertices, r.targets, r.seconds)
+
+
+def run_ablation(template, base_faces: np.ndarray, train_faces: np.ndarray, model, *, no_contrastive=None,
+                 coma=None, options: EditOptions = EditOptions(), progress: bool = True) -> list[dict]:
+    """Rows of the table: one per method, mean delta_in / delta_out / residual (mm), ms per edit."""
+    from tqdm import tqdm
+
+    suite = edit_suite(template)
+    methods = [("(a) full method", model, options),
+               ("(b) no regularization", model, EditOptions(**{**options.__dict__, "regularize": False})),
+               ("(c) global optimization", model, EditOptions(**{**options.__dict__, "scope": "global"}))]
+    if no_contrastive is not None:
+        methods.append(("(d) no contrastive loss", no_contrastive, options))
+    if coma is not None:
+        methods.append(("CoMA-style global VAE", coma, EditOptions(**{**options.__dict__, "scope": "global"})))
+    lm = LinearModel.fit(train_faces, model.config.latent_size)
+    total = (len(methods) + 1) * len(suite) * len(base_faces)
+    bar = tqdm(total=total, desc="ablation", unit="edit", disable=not progress)
+    rows = []
+    for label, net, opts in methods + [("linear (PCA, least squares)", None, options)]:
+        runs = []
+        for base in base_faces:
+            for item in suite:
+                if net is None:
+                    runs.append(linear_edit(lm, template, base, [item.handle], opts.w_reg))
+                else:
+                    runs.append(_vae_edit(net, template, base, [item.handle], opts))
+                bar.update(1)
+        rows.append({"method": label, "edits": len(runs),
+                     **{k: float(np.mean([r[k] for r in runs])) for k in ("delta_in", "delta_out", "residual")},
+                     "ms_per_edit": 1000 * float(np.median([r["seconds"] for r in runs]))})
+    bar.close()
+    return rows
+
+
+def table_markdown(rows: list[dict]) -> str:
+    out = ["| method | edits | δ_in (mm) | δ_out (mm) | handle residual (mm) | ms per edit (median) |",
+           "|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        out.append(f"| {r['method']} | {r['edits']} | {r['delta_in']:.2f} | {r['delta_out']:.3f} | "
+                   f"{r['residual']:.2f} | {r['ms_per_edit']:.0f} |")
+    return "\n".join(out) + "\n"
+
+
+def table_csv(rows: list[dict]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=["method", "edits", "delta_in", "delta_out", "residual", "ms_per_edit"],
+                       lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    return buf.getvalue()

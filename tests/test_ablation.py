@@ -1,0 +1,90 @@
+"""The ablation suite, the linear baseline and the table, on the ICT template and the tiny model."""
+
+import numpy as np
+import pytest
+from synthetic import tiny_dataset
+
+from facegen.ablation import LinearModel, _metrics, edit_suite, linear_edit, run_ablation, table_csv, table_markdown
+from facegen.data import load_dataset
+from facegen.edit import EditOptions, Handle
+from facegen.model import load_shape_model
+from facegen.train import TrainConfig, train_shape
+
+
+def test_the_suite_covers_every_part_with_interior_handles(template):
+    suite = edit_suite(template)
+    assert len(suite) >= 20
+    assert {s.part for s in suite} == set(template.parts.names)
+    for s in suite:
+        v = s.handle.vertex
+        assert template.parts.names[template.part_ids[v]] == s.part
+        # At least two rings inside: no neighbour (or neighbour's neighbour) in another part.
+        ring = template.adjacency[v].indices
+        ring2 = np.unique(template.adjacency[ring].indices)
+        assert (template.part_ids[ring2] == template.part_ids[v]).all()
+        assert 2.9 <= np.linalg.norm(s.handle.displacement) <= 4.1
+        paired = template.parts.paired[template.parts.index(s.part)]
+        assert s.handle.symmetric == paired
+        if paired:
+            assert template.verts[v, 0] > 0
+    assert edit_suite(template) == suite  # deterministic
+
+
+def test_metrics_on_a_hand_made_case(template):
+    face0 = np.zeros((template.n_verts, 3))
+    face = face0.copy()
+    nose = template.parts.vertices("nose")
+    face[nose] += [0.0, 0.0, 2.0]  # the whole nose moves 2 mm
+    face[template.parts.vertices("chin")[:10]] += [0.0, 3.0, 4.0]  # ten chin vertices move 5 mm
+    v = int(nose[0])
+    m = _metrics(template, face0, face, np.array([v]), np.array([[0.0, 0.0, 3.0]]), 0.1)
+    assert m["delta_in"] == pytest.approx(2.0)
+    assert m["delta_out"] == pytest.approx(50.0 / (template.n_verts - len(nose)))
+    assert m["residual"] == pytest.approx(1.0)
+
+
+def test_linear_edit_solves_the_regularized_least_squares(template):
+    rng = np.random.default_rng(0)
+    basis = np.linalg.qr(rng.normal(size=(3 * template.n_verts, 6)))[0].T
+    lm = LinearModel(np.zeros((template.n_verts, 3)), basis)
+    base = lm.decode(rng.normal(size=6))
+    v = template.landmarks["nose_tip"]
+    handle = Handle(v, displacement=(0.0, 0.0, 1.0))
+    free = linear_edit(lm, template, base, [handle], w_reg=0.0)
+    assert free["residual"] < 1e-6  # 6 components, 3 constraints: reachable exactly
+    held = linear_edit(lm, template, base, [handle], w_reg=3.0)
+    assert held["residual"] > free["residual"] and held["delta_out"] < free["delta_out"]
+    # Against a brute-force solve of the same objective.
+    c0 = lm.encode(base)
+    a = lm.basis[:, 3 * v : 3 * v + 3].T
+    others = np.delete(np.arange(template.n_verts), v)
+    cols = (3 * others[:, None] + np.arange(3)).ravel()
+    b_o = lm.basis[:, cols].T
+    lhs = a.T @ a + 3.0 * b_o.T @ b_o / len(cols)
+    dc = np.linalg.solve(lhs, a.T @ np.array([0.0, 0.0, 1.0]))
+    face = lm.decode(c0 + dc)
+    assert held["residual"] == pytest.approx(np.linalg.norm(face[v] - (lm.decode(c0)[v] + [0, 0, 1])), rel=1e-6)
+
+
+def test_pca_reconstructs_its_training_faces(template):
+    rng = np.random.default_rng(1)
+    modes = rng.normal(size=(3, template.n_verts, 3))
+    faces = template.verts + np.einsum("nk,kvc->nvc", rng.normal(size=(10, 3)), modes)
+    lm = LinearModel.fit(faces, 3)
+    np.testing.assert_allclose(lm.decode(lm.encode(faces[4])), faces[4], atol=1e-6)
+
+
+def test_the_ablation_runs_every_method_on_the_tiny_model(tmp_path):
+    data = tiny_dataset(tmp_path)
+    train_shape(data, tmp_path / "m", config=TrainConfig(epochs=2, batch_size=4, warmup_steps=2,
+                                                         checkpoint_minutes=0.0, threads=1), progress=False)
+    ds = load_dataset(data)
+    template = ds.template()
+    model = load_shape_model(tmp_path / "m", template)
+    rows = run_ablation(template, np.asarray(ds.vertices[20:22], np.float64), np.asarray(ds.vertices[:20]), model,
+                        no_contrastive=model, options=EditOptions(iterations=3), progress=False)
+    assert [r["method"] for r in rows] == ["(a) full method", "(b) no regularization", "(c) global optimization",
+                                           "(d) no contrastive loss", "linear (PCA, least squares)"]
+    assert all(r["edits"] == 2 * len(edit_suite(template)) for r in rows)
+    md, csv = table_markdown(rows), table_csv(rows)
+    assert md.count("\n") == 2 + len(rows) and csv.splitlines()[0].startswith("method,edits,delta_in")
