@@ -147,7 +147,7 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "editor_build_s": round(build_s, 4),
         "results": {name: _summary(times[name]) for name in variants},
-        "breakdown_median_ms": {name: {k: round(statistics.median(v), 2) for k, v in parts.items()}
+        "breakdown_median_ms": {name: {k.replace("_s", "_ms"): round(statistics.median(v), 2) for k, v in parts.items()}
                                 for name, parts in breakdown.items()},
         "cases": cases,
     }

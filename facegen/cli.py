@@ -220,8 +220,12 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con,
 @click.argument("run", type=click.Path(file_okay=False))
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option("--half/--full", default=True, show_default=True, help="Store weights as float16 (half the size).")
+@click.option("--prior/--no-prior", default=True, show_default=True,
+              help="Standardize the latent and fit the sampling prior to the training faces (docs/shape-model.md).")
+@click.option("--data", type=click.Path(), help="Dataset for the prior (default: the one the run recorded).")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
 @_user_errors
-def train_export(run, out, half):
+def train_export(run, out, half, prior, data, src):
     """Copy a finished training run to a model folder for shipping (no optimizer state).
 
     \b
@@ -229,10 +233,34 @@ def train_export(run, out, half):
       facegen train export runs/shape-ict models/shape-ict
       facegen train export runs/coma models/shape-ict-coma --full
     """
-    from .model.checkpoint import export_model
+    from .model.checkpoint import export_model, read_config
 
-    export_model(run, out, half=half)
-    click.echo(f"exported {run} to {out}")
+    if not prior:
+        export_model(run, out, half=half)
+        click.echo(f"exported {run} to {out}")
+        return
+    import numpy as np
+    import torch
+
+    from .data import load_dataset
+    from .errors import BadInputError
+    from .model import load_shape_model
+    from .model.partvae import fit_prior
+
+    config = read_config(run)
+    data = data or config.get("data", {}).get("path")
+    if not data:
+        raise BadInputError("the run records no dataset; pass --data", key="--data")
+    dataset = load_dataset(data)
+    template = dataset.template(src)
+    model = load_shape_model(run, template)
+    train_idx, _ = dataset.split(model.training_val_fraction)
+    stats = fit_prior(model, torch.from_numpy(np.array(dataset.vertices[train_idx], np.float32)))
+    extra = {"prior": {"data": str(data), "faces": stats["faces"], "method": "standardized latent, full Gaussian",
+                       "mean_abs_correlation": stats["mean_abs_correlation"],
+                       "max_abs_correlation": stats["max_abs_correlation"]}}
+    export_model(run, out, half=half, state=model.state_dict(), extra=extra)
+    click.echo(f"exported {run} to {out} (prior fitted on {stats['faces']} training faces)")
 
 
 MODEL_HELP = "Model folder or name (default: the shipped shape-ict)."
@@ -440,6 +468,16 @@ def _write_json(path, body) -> None:
     atomic_write_bytes(path, (json.dumps(body, indent=2) + "\n").encode())
     click.echo(f"wrote {path}")
 
+
+def _register_texture_commands() -> None:
+    # The texture commands (data albedo, train texture/upscaler, eval texture, texture sample)
+    # live beside their library in facegen.texture.commands.
+    from .texture.commands import register
+
+    register(main)
+
+
+_register_texture_commands()
 
 if __name__ == "__main__":  # pragma: no cover
     main()

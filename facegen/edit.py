@@ -9,7 +9,8 @@ optimized, with Adam, on
 where F(z) is the face before the edit. Options give the thesis's ablations: global
 optimization (every sub-latent) and no regularization.
 
-This is the straightforward PyTorch reference; it is exact, not yet fast.
+The default solver runs on the frozen fast decoder of facegen.fastedit; ``solver="reference"``
+is the straightforward autograd loop it reproduces.
 """
 
 from __future__ import annotations
@@ -48,14 +49,14 @@ class Handle:
 
 @dataclass(frozen=True)
 class EditOptions:
-    SOLVERS: ClassVar[tuple[str, ...]] = ("adam",)
+    SOLVERS: ClassVar[tuple[str, ...]] = ("adam", "lm", "reference")
 
     iterations: int = 50
     lr: float = 0.1
     w_reg: float = 3.0
     scope: str = "part"  # "part": only the handles' parts' sub-latents (the method); "global": all of z
     regularize: bool = True
-    solver: str = "adam"  # Adam on eq. 2.7 as in the thesis
+    solver: str = "adam"  # the thesis's Adam (fast path); "lm": Levenberg-Marquardt; "reference": plain autograd
 
     def __post_init__(self):
         if self.solver not in self.SOLVERS:
@@ -117,21 +118,63 @@ def edited_parts(template, vertices: np.ndarray) -> tuple[str, ...]:
     return tuple(template.parts.names[i] for i in ids)
 
 
+def free_mask(model, template, parts: tuple[str, ...], scope: str) -> np.ndarray:
+    """(Z,) bool: the latent dimensions an edit may move (its parts' sub-latents, or all)."""
+    size = model.config.latent_size
+    if scope == "global":
+        return np.ones(size, bool)
+    free = np.zeros(size, bool)
+    for name in parts:
+        free[model.config.part_slices()[template.parts.index(name)]] = True
+    return free
+
+
+def edit_result(template, z_new, face0, face, parts, vertices, targets, iterations, seconds, losses) -> EditResult:
+    """Package an edit with the section 3.3 metrics (mm)."""
+    face0, face = np.asarray(face0, np.float64), np.asarray(face, np.float64)
+    moved = np.linalg.norm(face - face0, axis=1)
+    inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
+    return EditResult(
+        z=np.asarray(z_new, np.float32).reshape(-1),
+        verts=face,
+        parts=parts,
+        vertices=vertices,
+        targets=targets,
+        delta_in=float(moved[inside].mean()),
+        delta_out=float(moved[~inside].mean()) if (~inside).any() else 0.0,
+        residual=float(np.linalg.norm(face[vertices] - targets, axis=1).mean()),
+        iterations=iterations,
+        seconds=seconds,
+        losses=losses,
+    )
+
+
+def fast_editor(model):
+    """The model's FastEditor (facegen.fastedit), built on first use and kept on the model."""
+    editor = getattr(model, "_fast_editor", None)
+    if editor is None:
+        from .fastedit import FastEditor
+
+        editor = FastEditor(model)
+        model._fast_editor = editor
+    return editor
+
+
 def edit(model, template, z: np.ndarray, handles: list[Handle], options: EditOptions = EditOptions()) -> EditResult:
-    """Apply one edit to the face with latent ``z`` (Z,). See the module docstring."""
+    """Apply one edit to the face with latent ``z`` (Z,). See the module docstring.
+
+    solver "adam" (default) and "lm" run on the frozen fast decoder (facegen.fastedit);
+    "reference" is the straightforward autograd loop below, which "adam" reproduces.
+    """
+    if options.solver != "reference":
+        return fast_editor(model).edit(template, z, handles, options)
     start = time.perf_counter()
     z0 = torch.as_tensor(np.asarray(z, dtype=np.float32)).reshape(1, -1)
     with torch.no_grad():
         face0 = model.decode(z0)[0]
     vertices, targets = resolve_handles(template, handles, face0.numpy().astype(np.float64))
     parts = edited_parts(template, vertices)
-    if options.scope == "global":
-        free = np.ones(z0.shape[1], bool)
-    else:
-        free = np.zeros(z0.shape[1], bool)
-        for name in parts:
-            free[model.config.part_slices()[template.parts.index(name)]] = True
-    free_t = torch.as_tensor(free)
+    free_t = torch.as_tensor(free_mask(model, template, parts, options.scope))
     param = z0[:, free_t].clone().requires_grad_(True)
     fixed = z0.clone()
     opt = torch.optim.Adam([param], lr=options.lr)
@@ -157,23 +200,9 @@ def edit(model, template, z: np.ndarray, handles: list[Handle], options: EditOpt
         losses.append(float(loss.detach()))
     with torch.no_grad():
         z_new = assemble(param.detach())
-        face = model.decode(z_new)[0].numpy().astype(np.float64)
-    seconds = time.perf_counter() - start
-    moved = np.linalg.norm(face - face0.numpy(), axis=1)
-    inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
-    return EditResult(
-        z=z_new[0].numpy(),
-        verts=face,
-        parts=parts,
-        vertices=vertices,
-        targets=targets,
-        delta_in=float(moved[inside].mean()),
-        delta_out=float(moved[~inside].mean()) if (~inside).any() else 0.0,
-        residual=float(np.linalg.norm(face[vertices] - targets, axis=1).mean()),
-        iterations=options.iterations,
-        seconds=seconds,
-        losses=losses,
-    )
+        face = model.decode(z_new)[0].numpy()
+    return edit_result(template, z_new[0].numpy(), face0.numpy(), face, parts, vertices, targets,
+                       options.iterations, time.perf_counter() - start, losses)
 
 
 def edit_sequence(model, template, z: np.ndarray, edits: list[list[Handle]],

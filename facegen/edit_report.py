@@ -34,10 +34,10 @@ def _slug(name: str) -> str:
 
 def base_latent(model, face: FaceRecipe) -> tuple[np.ndarray, float | None]:
     """(z (Z,), encoding error in mm or None): the seed's z, or the encoder's mean for a mesh."""
-    from .sample import latents
+    from .sample import sample_latents
 
     if face.base.kind == "seed":
-        return latents(face.base.seed, [face.base.index], model.config.latent_size)[0], None
+        return sample_latents(model, face.base.seed, [face.base.index])[0], None
     verts = torch.as_tensor(face.base.verts, dtype=torch.float32)[None]
     with torch.no_grad():
         mu, _ = model.encode(verts)

@@ -12,7 +12,10 @@ latent dimensions move, which allows (see ``../shared/PERF.md``):
   with respect to the mixed Chebyshev coefficients is ``T_k(L) dy`` (a three-term recurrence on
   C_out channels); the transposes of the up-sampling matrices are built once; the ELU
   derivative comes from the saved outputs (``exp(x) = elu(x) + 1`` where ``x <= 0``);
-- an in-place Adam on the few free numbers, the same update as ``torch.optim.Adam``.
+- an in-place Adam on the few free numbers, the same update as ``torch.optim.Adam``;
+- every multi-MB activation preallocated and written in place (``out=``, ``addmm_(beta=0)``):
+  fresh large temporaries cost page faults, and ``mm(sparse, dense, out=)`` zero-fills and
+  copies; activations that go through ELU stay contiguous (a strided ELU is ~5x slower).
 
 ``solver="adam"`` is the thesis's method and reproduces the reference's result (float32
 round-off). ``solver="lm"`` is an option beside it: Levenberg-Marquardt / Gauss-Newton on a
@@ -35,7 +38,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from .edit import EditOptions, EditResult, edited_parts, resolve_handles
+from .edit import EditOptions, EditResult, edit_result, edited_parts, free_mask, resolve_handles
 from .errors import BadInputError
 
 SOLVERS = ("adam", "lm")
@@ -64,6 +67,7 @@ class _Layer:
         self.K, self.c_in, self.c_out = w.shape
         self.wcat = w.permute(1, 0, 2).reshape(self.c_in, self.K * self.c_out).contiguous()
         self.wcat_t = self.wcat.t().contiguous()
+        self.w = w.contiguous()  # (K, C_in, C_out), per-k mixing of the batched pass
         self.bias = conv.bias.detach().clone() if conv.bias is not None else None
         self.lap = conv.laplacian  # symmetric: its own transpose
         self.n = self.lap.shape[0]
@@ -88,10 +92,11 @@ class _PrimalBuffers:
     def __init__(self, dec: "FrozenDecoder"):
         n_c, c0 = dec.coarse
         self.a0 = torch.empty(n_c * c0)  # FC pre-activation, then (in place) its ELU
-        self.pre, self.mix, self.c, self.stack, self.t, self.up_t, self.dtmp = [], [], [], [], [], [], []
+        self.pre, self.mix, self.c, self.y, self.stack, self.t, self.up_t, self.dtmp = ([] for _ in range(8))
         for layer in dec.layers:
             width = layer.K * layer.c_out
             self.pre.append(torch.empty(layer.n_in, width) if layer.up is not None else None)
+            self.y.append(torch.empty(layer.n, layer.c_out))  # contiguous: strided ELU is ~5x slower
             mix = torch.empty(layer.n, width)
             stack = torch.empty(layer.n, width)
             self.mix.append(mix)
@@ -106,22 +111,23 @@ class _PrimalBuffers:
 
 
 class _TangentBuffers:
-    """Preallocated activations of the batched pass with B = 1 + n slots (primal, tangents)."""
+    """Preallocated activations of the batched pass with B = 1 + n slots (primal, tangents).
+
+    The mixed coefficients are laid out (K, V, B * C): each c_k is contiguous, so Clenshaw
+    runs in place as in the primal pass (a (V, B, K, C) layout makes every c_k strided, and
+    strided elementwise passes cost more than the sparse products).
+    """
 
     def __init__(self, dec: "FrozenDecoder", batch: int):
         n_c, c0 = dec.coarse
         self.batch = batch
         self.x0 = torch.empty(n_c, batch, c0)
-        self.pre, self.mix, self.c, self.rot, self.y, self.dtmp = [], [], [], [], [], []
+        self.pre, self.mix, self.y = [], [], []
         for layer in dec.layers:
-            width = layer.K * layer.c_out
-            self.pre.append(torch.empty(layer.n_in * batch, width) if layer.up is not None else None)
-            mix = torch.empty(layer.n, batch * width)
-            self.mix.append(mix)
-            self.c.append([mix.view(layer.n, batch, layer.K, layer.c_out)[:, :, k] for k in range(layer.K)])
-            self.rot.append([torch.empty(layer.n, batch, layer.c_out) for _ in range(3)])
+            bc = batch * layer.c_out
+            self.pre.append(torch.empty(layer.K, layer.n_in, bc) if layer.up is not None else None)
+            self.mix.append(torch.empty(layer.K, layer.n, bc))
             self.y.append(torch.empty(layer.n, batch, layer.c_out))
-            self.dtmp.append(torch.empty(layer.n_in, layer.c_in))
 
 
 class FrozenDecoder:
@@ -160,13 +166,14 @@ class FrozenDecoder:
         return torch.addmv(self.fc_bias, self.fc_weight, z)
 
     # ---- the B = 1 pass ------------------------------------------------------------------
-    def forward(self, h0: torch.Tensor, w: torch.Tensor, dz: torch.Tensor) -> torch.Tensor:
-        """Output (V, 3) normalized for the FC pre-activation h0 + w @ dz (w: the free columns).
+    def forward(self, h0: torch.Tensor, w_t: torch.Tensor, dz: torch.Tensor) -> torch.Tensor:
+        """Output (V, 3) normalized for the FC pre-activation h0 + w_t.T @ dz (w_t (n, .): the
+        free columns' rows, a row-vector product that streams them, 2x faster than addmv).
 
-        The result is a view into the buffers; ``backward`` uses what this pass left there.
+        The result is a buffer; ``backward`` uses what this pass left in the buffers.
         """
         ws = self.primal_buffers()
-        e = torch.addmv(h0, w, dz, out=ws.a0)
+        e = torch.addmm(h0.unsqueeze(0), dz.unsqueeze(0), w_t, out=ws.a0.unsqueeze(0)).view(-1)
         F.elu_(e)
         e = e.view(self.coarse)
         last = len(self.layers) - 1
@@ -177,14 +184,19 @@ class FrozenDecoder:
                 torch.mm(e, layer.wcat, out=ws.mix[i])
             else:
                 torch.mm(e, layer.wcat, out=ws.pre[i])
-                torch.mm(layer.up, ws.pre[i], out=ws.mix[i])
-            c = ws.c[i]
-            # Clenshaw in place: b_k = c_k + 2 L b_{k+1} - b_{k+2}; y = c_0 + L b_1 - b_2
-            for k in range(layer.K - 2, -1, -1):
+                ws.mix[i].addmm_(layer.up, ws.pre[i], beta=0.0)  # mm(out=) would zero-fill and copy
+            c, y = ws.c[i], ws.y[i]
+            # Clenshaw in place: b_k = c_k + 2 L b_{k+1} - b_{k+2} (over c_k); y = c_0 + L b_1 - b_2
+            for k in range(layer.K - 2, 0, -1):
                 if k + 2 < layer.K:
                     c[k].sub_(c[k + 2])
-                c[k].addmm_(layer.lap, c[k + 1], alpha=2.0 if k else 1.0)
-            y = c[0]
+                c[k].addmm_(layer.lap, c[k + 1], alpha=2.0)
+            if layer.K == 1:
+                y.copy_(c[0])
+            else:
+                if layer.K > 2:
+                    c[0].sub_(c[2])
+                torch.addmm(c[0], layer.lap, c[1], out=y)
             if layer.bias is not None:
                 y.add_(layer.bias)
             if i < last:
@@ -206,17 +218,17 @@ class FrozenDecoder:
             # d loss / d c_k = T_k(L)^T dy = T_k(L) dy (L symmetric): the three-term recurrence
             # on C_out channels, written where the mixing's gradient expects it
             if layer.K > 1:
-                torch.mm(layer.lap, t[0], out=t[1])
+                t[1].addmm_(layer.lap, t[0], beta=0.0)
             for k in range(2, layer.K):
                 torch.addmm(t[k - 2], layer.lap, t[k - 1], beta=-1.0, alpha=2.0, out=t[k])
             src = ws.stack[i]
             if layer.up_t is not None:
-                torch.mm(layer.up_t, src, out=ws.up_t[i])
+                ws.up_t[i].addmm_(layer.up_t, src, beta=0.0)
                 src = ws.up_t[i]
             target = ws.de0 if i == 0 else ws.t[i - 1][0]
             torch.mm(src, layer.wcat_t, out=target)
             # ELU'(x) = 1 where x > 0, exp(x) = elu(x) + 1 elsewhere: from the saved output e.
-            e = ws.a0.view(self.coarse) if i == 0 else ws.c[i - 1][0]
+            e = ws.a0.view(self.coarse) if i == 0 else ws.y[i - 1]
             torch.clamp(e, max=0.0, out=ws.dtmp[i])
             target.addcmul_(target, ws.dtmp[i])
         return ws.de0.view(-1)
@@ -224,14 +236,14 @@ class FrozenDecoder:
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """z (Z,) -> verts (V, 3) mm, a new tensor; equals ``model.decode(z[None])[0]`` up to
         round-off."""
-        y = self.forward(self.fc(z), self.fc_weight[:, :0], z[:0])
-        return torch.add(self.mean_face, y, alpha=self.std)
+        y = self.forward(self.fc(z), self.fc_weight[:, :0].t(), z[:0])
+        return (y * self.std).add_(self.mean_face)  # rounded as model.denormalize
 
     # ---- the batched pass: output and Jacobian --------------------------------------------
     def jacobian(self, a0: torch.Tensor, tangents: torch.Tensor) -> torch.Tensor:
         """FC pre-activation a0 (n_coarse * C_0,) and n tangents of it (n_coarse, n, C_0) ->
         (V, 1 + n, 3) normalized: slot 0 the output, slots 1.. its directional derivatives,
-        in one batched pass (forward mode). The result is a view into the buffers."""
+        in one batched pass (forward mode). The result is a buffer, valid until the next call."""
         batch = 1 + tangents.shape[1]
         if batch not in self._tangent:
             self._tangent[batch] = _TangentBuffers(self, batch)
@@ -240,43 +252,95 @@ class FrozenDecoder:
         x[:, 0].copy_(a0.view(self.coarse))
         x[:, 1:].copy_(tangents)
         for i, layer in enumerate(self.layers):
-            prim = x[:, 0]
-            F.elu_(prim)
-            dt = torch.clamp(prim, max=0.0, out=ws.dtmp[i])
-            x[:, 1:].addcmul_(x[:, 1:], dt.unsqueeze(1))  # tangents times ELU' = elu(x).clamp(max=0) + 1
-            width = layer.K * layer.c_out
+            e = F.elu(x[:, 0])
+            x[:, 1:].mul_(e.clamp(max=0.0).add_(1.0).unsqueeze(1))  # tangents times ELU'(x)
+            x[:, 0].copy_(e)
             flat = x.view(-1, layer.c_in)
-            if layer.up is None:
-                torch.mm(flat, layer.wcat, out=ws.mix[i].view(-1, width))
-            else:
-                torch.mm(flat, layer.wcat, out=ws.pre[i])
-                torch.mm(layer.up, ws.pre[i].view(layer.n_in, batch * width), out=ws.mix[i])
-            # Clenshaw; c_k are strided (V, B, C) views, so b_k rotates through three buffers
-            c, rot, y = ws.c[i], ws.rot[i], ws.y[i]
             n, bc = layer.n, batch * layer.c_out
+            mix = ws.mix[i]
+            for k in range(layer.K):  # channel mixing, c_k = x W_k, each into its own slab
+                if layer.up is None:
+                    torch.mm(flat, layer.w[k], out=mix[k].view(-1, layer.c_out))
+                else:
+                    torch.mm(flat, layer.w[k], out=ws.pre[i][k].view(-1, layer.c_out))
+                    mix[k].addmm_(layer.up, ws.pre[i][k], beta=0.0)
+            y = ws.y[i]
+            for k in range(layer.K - 2, 0, -1):  # Clenshaw in place, as in ``forward``
+                if k + 2 < layer.K:
+                    mix[k].sub_(mix[k + 2])
+                mix[k].addmm_(layer.lap, mix[k + 1], alpha=2.0)
             if layer.K == 1:
-                y.copy_(c[0])
+                y.view(n, bc).copy_(mix[0])
             else:
-                b1, b2 = rot[0].copy_(c[layer.K - 1]), None
-                for s, k in enumerate(range(layer.K - 2, -1, -1), start=1):
-                    out = y if k == 0 else rot[s % 3]
-                    if b2 is None:
-                        out.copy_(c[k])
-                    else:
-                        torch.sub(c[k], b2, out=out)
-                    out.view(n, bc).addmm_(layer.lap, b1.view(n, bc), alpha=2.0 if k else 1.0)
-                    b1, b2 = out, b1
+                if layer.K > 2:
+                    mix[0].sub_(mix[2])
+                torch.addmm(mix[0], layer.lap, mix[1], out=y.view(n, bc))
             if layer.bias is not None:
                 y[:, 0].add_(layer.bias)  # the bias moves the primal only
             x = y
         return x
 
 
+class _Problem:
+    """Per-edit constants of eq. 2.7 on the normalized output y (V, 3):
+    F = y * std + mean_face (mm), r = F - face0, loss = mean_h ||F_h - t_h|| + sum reg_w * |r|
+    (reg_w = w_reg / (3 * n_other) off the handles, 0 on them, all 0 without regularization)."""
+
+    def __init__(self, dec: FrozenDecoder, handle_idx, targets, face0, w_reg, regularize):
+        self.std = dec.std
+        self.mean_face = dec.mean_face
+        self.face0 = face0 = torch.as_tensor(np.asarray(face0), dtype=torch.float32)
+        self.hv = torch.as_tensor(np.asarray(handle_idx, dtype=np.int64)).reshape(-1)
+        tgt = torch.as_tensor(np.asarray(targets), dtype=torch.float32).reshape(-1, 3)
+        if len(tgt) != len(self.hv) or len(self.hv) == 0:
+            raise BadInputError("expected one (x, y, z) target per handle vertex", key="targets")
+        self.hoff = face0[self.hv] - tgt  # F_h - t_h = r_h + hoff
+        self.n_h = len(self.hv)
+        n_other = dec.n_verts - self.n_h
+        self.regularize = bool(regularize) and n_other > 0
+        self.reg_w = torch.full((dec.n_verts, 3), float(w_reg) / (3 * n_other) if self.regularize else 0.0)
+        self.reg_w[self.hv] = 0.0
+
+    def loss_and_grad(self, y: torch.Tensor, r: torch.Tensor, g: torch.Tensor, grad_out: torch.Tensor):
+        """y (V, 3) -> the loss (0-d); d loss / d y is written into grad_out (V, 3).
+        r, g: (V, 3) scratch buffers."""
+        self.residual(y, out=r)
+        if self.regularize:
+            torch.sign(r, out=g)  # |x|' = sign(x), 0 at 0 like autograd's abs
+            g.mul_(self.reg_w)
+            loss = torch.dot(g.view(-1), r.view(-1))  # sum reg_w |r|
+        else:
+            g.zero_()
+            loss = None
+        dh = r[self.hv].add_(self.hoff)
+        dist = dh.norm(dim=1)
+        loss = dist.mean() if loss is None else loss + dist.mean()
+        # d||d||/dd = d / ||d|| (0 at d = 0, like autograd's norm)
+        g[self.hv] = dh / (dist * self.n_h).clamp_min_(1e-30).unsqueeze(1)
+        torch.mul(g, self.std, out=grad_out)
+        return loss
+
+    def residual(self, y: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
+        """r = F - face0 (V, 3) mm, with F rounded as ``model.denormalize``: at z = z0 and
+        face0 from the same decoder, r is exactly 0 (so is the regularizer's gradient, as in
+        the reference's first step)."""
+        r = torch.mul(y, self.std, out=out)
+        return r.add_(self.mean_face).sub_(self.face0)
+
+    def value(self, y: torch.Tensor) -> float:
+        """The exact loss at y (V, 3)."""
+        r = self.residual(y)
+        loss = (r[self.hv] + self.hoff).norm(dim=1).mean()
+        if self.regularize:
+            loss = loss + torch.dot(r.abs().view(-1), self.reg_w.view(-1))
+        return float(loss)
+
+
 class FastEditor:
     """Eq. 2.7 edits on a frozen ShapeVAE; per-free-mask tensors are built once and cached.
 
     Build once per model (its weights must not change afterwards); ``solve`` takes any free
-    mask (a part's sub-latent, several, or all of z for the global ablation).
+    mask (a part's sub-latent, several, or all of z for the global ablation). Not thread-safe.
     """
 
     def __init__(self, model):
@@ -286,77 +350,36 @@ class FastEditor:
         self.last_timing: dict = {}  # the latest solve's timing (``edit`` does not return it)
 
     def _free_maps(self, free: np.ndarray):
-        """(W_f (n_coarse * C_0, n) for addmv, its transpose (n, n_coarse * C_0), the tangents
-        (n_coarse, n, C_0)) for the free mask, cached."""
+        """For the free mask: W_f (n_coarse * C_0, n) for addmv, its transpose (n, n_coarse * C_0)
+        for the gradient, and the FC tangents (n_coarse, n, C_0) for the Jacobian; cached."""
         key = free.tobytes()
         if key not in self._free_cache:
             d = self.decoder
             w = d.fc_weight[:, torch.as_tensor(free)].contiguous()
             w_t = w.t().contiguous()
-            tan = w_t.view(-1, d.coarse[0], d.coarse[1]).permute(1, 0, 2).contiguous()
+            tan = w_t.view(-1, *d.coarse).permute(1, 0, 2).contiguous()
             self._free_cache[key] = (w, w_t, tan)
         return self._free_cache[key]
 
-    # ---- the loss of eq. 2.7 -------------------------------------------------------------
-    class _Problem:
-        """Per-edit constants for the loss on the normalized output y (V, 3):
-        F = mean_face + std * y (mm), r = F - face0."""
-
-        def __init__(self, dec: FrozenDecoder, handle_idx, targets, face0, w_reg, regularize):
-            self.std = dec.std
-            self.face0 = torch.as_tensor(np.asarray(face0), dtype=torch.float32)
-            self.offset = dec.mean_face - self.face0  # r = offset + std * y
-            self.hv = torch.as_tensor(np.asarray(handle_idx, dtype=np.int64))
-            tgt = torch.as_tensor(np.asarray(targets), dtype=torch.float32)
-            self.hoff = self.face0[self.hv] - tgt  # F_h - t_h = r_h + hoff
-            self.n_h = len(self.hv)
-            n_other = dec.n_verts - self.n_h
-            self.regularize = bool(regularize) and n_other > 0
-            w = float(w_reg) / (3 * n_other) if self.regularize else 0.0
-            others = torch.full((dec.n_verts, 3), w, dtype=torch.float32)
-            others[self.hv] = 0.0
-            self.reg_w = others  # per coordinate weight of |r| in the loss
-            self.w_reg = float(w_reg)
-
-        def value_and_grad(self, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            """y (V, 3) -> (loss 0-d, d loss / d y (V, 3))."""
-            r = torch.add(self.offset, y, alpha=self.std)
-            dh = r[self.hv].add_(self.hoff)
-            dist = dh.norm(dim=1)
-            loss = dist.mean()
-            if self.regularize:
-                loss = loss + torch.dot(r.abs().view(-1), self.reg_w.view(-1))
-                grad = r.sign_().mul_(self.reg_w)  # |x|' = sign(x), 0 at 0 like autograd's abs
-            else:
-                grad = torch.zeros_like(r)
-            # d||d||/dd = d / ||d|| (0 at 0, like autograd's norm)
-            grad[self.hv] = dh / torch.where(dist > 0, dist, torch.ones_like(dist)).mul_(self.n_h).unsqueeze(1)
-            return loss, grad.mul_(self.std)
-
-        def value(self, y: torch.Tensor) -> float:
-            r = torch.add(self.offset, y, alpha=self.std)
-            loss = (r[self.hv] + self.hoff).norm(dim=1).mean()
-            if self.regularize:
-                loss = loss + torch.dot(r.abs().view(-1), self.reg_w.view(-1))
-            return float(loss)
-
-    # ---- solvers -------------------------------------------------------------------------
     def solve(self, z0: np.ndarray, free: np.ndarray, handle_idx: np.ndarray, targets: np.ndarray,
-              face0: np.ndarray, w_reg: float = 3.0, regularize: bool = True, iterations: int = 50,
+              face0: np.ndarray | None = None, w_reg: float = 3.0, regularize: bool = True, iterations: int = 50,
               lr: float = 0.1, solver: str = "adam", lm_iterations: int = 6, eps: float = 0.05
               ) -> tuple[np.ndarray, list[float], dict]:
         """Minimize eq. 2.7 over the free dimensions of z, starting at z0.
 
         z0 (Z,); free (Z,) bool; handle_idx (H,) vertex indices; targets (H, 3) mm; face0 (V, 3)
-        mm, the face before the edit (the regularizer's reference). ``solver="adam"``: the
+        mm, the face before the edit (the regularizer's reference); None: decoded from z0 here,
+        which makes the regularizer exactly 0 at z0 as in the reference (a face0 from
+        ``model.decode`` differs by float round-off, whose signs the L1 gradient then sees in
+        the first step). ``solver="adam"``: the
         thesis's ``iterations`` Adam steps at ``lr`` (torch.optim.Adam's defaults otherwise),
-        as ``facegen.edit.edit``. ``solver="lm"``: ``lm_iterations`` Levenberg-Marquardt steps on
-        eq. 2.7 smoothed with ``eps`` mm (see the module docstring).
+        as ``facegen.edit.edit``. ``solver="lm"``: at most ``lm_iterations`` Levenberg-Marquardt
+        steps on eq. 2.7 smoothed with ``eps`` mm (see the module docstring).
 
         Returns (z (Z,) float32, losses, timing {forward_s, backward_s, step_s}). losses: the
         exact eq. 2.7 loss at every iterate, before its step: ``iterations`` values for "adam"
-        (as the reference), ``lm_iterations + 1`` for "lm" (the last at the returned z). The
-        Jacobian passes of "lm" count as forward, its sub-problem solves as step.
+        (as the reference), one more than the steps taken for "lm" (the last at the returned
+        z). The Jacobian passes of "lm" count as forward, its sub-problem solves as step.
         """
         if solver not in SOLVERS:
             raise BadInputError(f"'{solver}', expected one of {', '.join(SOLVERS)}", key="solver")
@@ -365,8 +388,10 @@ class FastEditor:
         z0_t = torch.as_tensor(np.asarray(z0, dtype=np.float32)).reshape(-1)
         if z0_t.shape[0] != dec.latent_size:
             raise BadInputError(f"expected a latent of size {dec.latent_size}", key="z")
-        problem = self._Problem(dec, handle_idx, targets, face0, w_reg, regularize)
         with torch.no_grad():
+            if face0 is None:
+                face0 = dec.decode(z0_t)
+            problem = _Problem(dec, handle_idx, targets, face0, w_reg, regularize)
             if solver == "adam":
                 p, losses, timing = self._adam(z0_t, free, problem, int(iterations), float(lr))
             else:
@@ -378,144 +403,138 @@ class FastEditor:
 
     def _adam(self, z0, free, problem, iterations, lr, betas=(0.9, 0.999), adam_eps=1e-8):
         dec = self.decoder
+        ws = dec.primal_buffers()
+        grad_out = dec.grad_output_buffer()
         w, w_t, _ = self._free_maps(free)
         p0 = z0[torch.as_tensor(free)].clone()
         h0 = dec.fc(z0)  # the fixed part of the FC, once per edit
         p = p0.clone()
-        m = torch.zeros_like(p)
-        v = torch.zeros_like(p)
+        m, v, dz, grad = (torch.zeros_like(p) for _ in range(4))
         b1, b2 = betas
         losses = []
         t_fwd = t_bwd = t_step = 0.0
         clock = time.perf_counter
         for step in range(1, iterations + 1):
             t0 = clock()
-            a0 = torch.addmv(h0, w, p - p0)
-            y, saved = dec.forward_from_fc(a0)
-            loss, grad_y = problem.value_and_grad(y)
+            torch.sub(p, p0, out=dz)
+            y = dec.forward(h0, w_t, dz)
+            losses.append(problem.loss_and_grad(y, ws.r, ws.g, grad_out))
             t1 = clock()
-            grad = torch.mv(w_t, dec.backward_to_fc(grad_y, saved))
+            torch.mv(w_t, dec.backward(), out=grad)
             t2 = clock()
             # torch.optim.Adam's single-tensor update, in place on the n_free numbers
             m.lerp_(grad, 1 - b1)
             v.mul_(b2).addcmul_(grad, grad, value=1 - b2)
             denom = (v.sqrt() / math.sqrt(1 - b2 ** step)).add_(adam_eps)
             p.addcdiv_(m, denom, value=-lr / (1 - b1 ** step))
-            losses.append(loss)
-            t_step += clock() - t2
+            t3 = clock()
             t_fwd += t1 - t0
             t_bwd += t2 - t1
-        losses = [float(x) for x in losses]
-        return p, losses, {"forward_s": t_fwd, "backward_s": t_bwd, "step_s": t_step}
+            t_step += t3 - t2
+        return p, [float(x) for x in losses], {"forward_s": t_fwd, "backward_s": t_bwd, "step_s": t_step}
 
-    def _lm(self, z0, free, problem, iterations, eps, inner=8):
-        """Levenberg-Marquardt on the Charbonnier-smoothed eq. 2.7 (see the module docstring)."""
+    def _lm(self, z0, free, problem, iterations, eps, inner=6, tol=1e-5):
+        """Levenberg-Marquardt on the Charbonnier-smoothed eq. 2.7 (see the module docstring).
+
+        Rows are the V * 3 coordinates; a handle's rows hold F_h - t_h, the others F - face0.
+        A step is kept only if the exact loss falls; the damping adapts as usual.
+        """
         dec = self.decoder
         w, _, tangents = self._free_maps(free)
         p0 = z0[torch.as_tensor(free)].clone()
         n = p0.shape[0]
         h0 = dec.fc(z0)
-        std = dec.std
-        hv, n_h = problem.hv, problem.n_h
-        reg = problem.reg_w  # (V, 3) per-coordinate weights, 0 at handles
+        std, n_h = dec.std, problem.n_h
+        rows_h = (problem.hv[:, None] * 3 + torch.arange(3)).reshape(-1)
+        shift = torch.zeros(dec.n_verts * 3)
+        shift[rows_h] = problem.hoff.reshape(-1)
+        reg = problem.reg_w.reshape(-1)
         eye = torch.eye(n, dtype=torch.float64)
+        wj = torch.empty(n, dec.n_verts * 3)
         clock = time.perf_counter
         t_fwd = t_step = 0.0
 
-        def smooth(y):
-            """Smoothed loss and the two residual blocks at the normalized output y (V, 3)."""
-            r = torch.add(problem.offset, y, alpha=std)
-            dh = r[hv] + problem.hoff
-            val = torch.sqrt((dh * dh).sum(1) + eps * eps).mean()
-            if problem.regularize:
-                val = val + torch.dot(torch.sqrt(r * r + eps * eps).view(-1), reg.view(-1))
-            return float(val), r, dh
-
         def linearize(p):
-            out = dec.jacobian_from_fc(torch.addmv(h0, w, p - p0), tangents)  # (V, 1 + n, 3)
-            y = out[:, 0]
-            jac = out[:, 1:].permute(0, 2, 1).mul(std)  # (V, 3, n) mm per unit of z
-            return y.contiguous(), jac
+            """Residuals R (V * 3,) mm and their Jacobian, transposed (n, V * 3), mm per unit
+            of z, at p."""
+            out = dec.jacobian(torch.addmv(h0, w, p - p0), tangents)  # (V, 1 + n, 3)
+            res = problem.residual(out[:, 0]).view(-1).add_(shift)
+            jac_t = out[:, 1:].permute(1, 0, 2).reshape(n, -1).mul_(std)
+            return res, jac_t
+
+        def exact(res):
+            val = res[rows_h].view(n_h, 3).norm(dim=1).mean()
+            if problem.regularize:
+                val = val + torch.dot(res.abs(), reg)
+            return float(val)
+
+        def sub_problem(res, jac_t, mu):
+            """IRLS on the linearized smoothed loss: majorize each sqrt(s^2 + eps^2) by a
+            quadratic at the current step d, solve the n x n normal equations, repeat."""
+            d = torch.zeros(n)
+            for _ in range(inner):
+                rd = torch.addmv(res, jac_t.t(), d)
+                if problem.regularize:
+                    c = reg / torch.sqrt(rd * rd + eps * eps)
+                else:
+                    c = torch.zeros_like(rd)
+                hn = torch.sqrt(rd[rows_h].view(n_h, 3).pow(2).sum(1) + eps * eps)
+                c[rows_h] = (1.0 / (n_h * hn)).repeat_interleave(3)
+                torch.mul(jac_t, c, out=wj)
+                a = (wj @ jac_t.t()).double()
+                b = (wj @ res).double()
+                scale = float(torch.diagonal(a).mean())
+                d = (-torch.linalg.solve(a + (mu * scale) * eye, b)).float()
+            return d
 
         p = p0.clone()
         t0 = clock()
-        y, jac = linearize(p)
+        res, jac = linearize(p)
         t_fwd += clock() - t0
-        cur, r, dh = smooth(y)
-        losses = [problem.value(y)]
-        mu = 1e-3
+        cur = exact(res)
+        losses = [cur]
+        mu, rejected = 1e-3, 0
         for _ in range(iterations):
             t0 = clock()
-            jh = jac[hv]  # (H, 3, n)
-            jo = jac.reshape(-1, n)
-            ro = r.reshape(-1)
-            sel = reg.reshape(-1) > 0
-            jo, ro, wo = jo[sel].double(), ro[sel].double(), reg.reshape(-1)[sel].double()
-            jh, dh64 = jh.double(), dh.double()
-            # IRLS on the linearized smoothed loss: each pass majorizes sqrt(s^2 + eps^2) by a
-            # quadratic at the current step d and solves the n x n normal equations.
-            d = torch.zeros(n, dtype=torch.float64)
-            for _ in range(inner):
-                rh = dh64 + jh @ d  # (H, 3)
-                ch = 1.0 / (n_h * torch.sqrt((rh * rh).sum(1) + eps * eps))  # (H,)
-                jhf = jh.reshape(-1, n)
-                chf = ch.repeat_interleave(3)
-                A = jhf.t() @ (jhf * chf[:, None])
-                b = jhf.t() @ (chf * dh64.reshape(-1))
-                if problem.regularize:
-                    rr = ro + jo @ d
-                    co = wo / torch.sqrt(rr * rr + eps * eps)
-                    A = A + jo.t() @ (jo * co[:, None])
-                    b = b + jo.t() @ (co * ro)
-                scale = float(torch.diagonal(A).mean())
-                d = -torch.linalg.solve(A + mu * scale * eye, b)
-            t_step += clock() - t0
-            # accept the step if the true (smoothed) loss falls; otherwise damp more
-            t0 = clock()
-            y_new, jac_new = linearize(p + d.float())
-            t_fwd += clock() - t0
-            new, r_new, dh_new = smooth(y_new)
-            if new <= cur:
-                p = p + d.float()
-                y, jac, cur, r, dh = y_new, jac_new, new, r_new, dh_new
-                mu = max(mu / 3.0, 1e-7)
+            d = sub_problem(res, jac, mu)
+            t1 = clock()
+            res_new, jac_new = linearize(p + d)
+            t_fwd += clock() - t1
+            t_step += t1 - t0
+            new = exact(res_new)
+            if new < cur:
+                gain = cur - new
+                p, res, jac, cur = p + d, res_new, jac_new, new
+                losses.append(cur)
+                mu, rejected = max(mu / 3.0, 1e-7), 0
+                if gain < tol * cur:
+                    break
             else:
-                mu *= 10.0
-            losses.append(problem.value(y))
+                mu, rejected = mu * 10.0, rejected + 1
+                if rejected >= 2:
+                    break
         return p, losses, {"forward_s": t_fwd, "backward_s": 0.0, "step_s": t_step}
 
     # ---- the whole edit, like facegen.edit.edit ------------------------------------------
-    def edit(self, template, z: np.ndarray, handles, options: EditOptions = EditOptions(),
-             solver: str = "adam", **solver_args) -> EditResult:
-        """``facegen.edit.edit`` with the fast solver: same handles, options and result."""
+    def edit(self, template, z: np.ndarray, handles, options: EditOptions = EditOptions(), **solver_args) -> EditResult:
+        """``facegen.edit.edit`` with the fast solver (options.solver "adam" or "lm")."""
         start = time.perf_counter()
-        model = self.model
         z0 = np.asarray(z, dtype=np.float32).reshape(-1)
         with torch.no_grad():
-            face0 = self.decoder.decode(torch.as_tensor(z0)).numpy()
+            face0_t = self.decoder.decode(torch.as_tensor(z0))
+        face0 = face0_t.numpy()
         vertices, targets = resolve_handles(template, handles, face0.astype(np.float64))
         parts = edited_parts(template, vertices)
-        if options.scope == "global":
-            free = np.ones(z0.shape[0], bool)
-        else:
-            free = np.zeros(z0.shape[0], bool)
-            for name in parts:
-                free[model.config.part_slices()[template.parts.index(name)]] = True
+        free = free_mask(self.model, template, parts, options.scope)
+        solver = options.solver if options.solver in SOLVERS else "adam"
         if options.iterations == 0:
             z_new, losses = z0.copy(), []
         else:
-            z_new, losses, _ = self.solve(z0, free, vertices, targets, face0, w_reg=options.w_reg,
+            z_new, losses, _ = self.solve(z0, free, vertices, targets, face0_t, w_reg=options.w_reg,
                                           regularize=options.regularize, iterations=options.iterations,
                                           lr=options.lr, solver=solver, **solver_args)
         with torch.no_grad():
-            face = self.decoder.decode(torch.as_tensor(z_new)).numpy().astype(np.float64)
-        seconds = time.perf_counter() - start
-        moved = np.linalg.norm(face - face0, axis=1)
-        inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
-        return EditResult(
-            z=z_new, verts=face, parts=parts, vertices=vertices, targets=targets,
-            delta_in=float(moved[inside].mean()),
-            delta_out=float(moved[~inside].mean()) if (~inside).any() else 0.0,
-            residual=float(np.linalg.norm(face[vertices] - targets, axis=1).mean()),
-            iterations=options.iterations if solver == "adam" else len(losses), seconds=seconds, losses=losses,
-        )
+            face = self.decoder.decode(torch.as_tensor(z_new)).numpy()
+        steps = options.iterations if solver == "adam" else max(len(losses) - 1, 0)  # LM: steps taken
+        return edit_result(template, z_new, face0, face, parts, vertices, targets, steps,
+                           time.perf_counter() - start, losses)

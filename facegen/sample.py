@@ -38,10 +38,20 @@ def decode(model, z: np.ndarray) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros((0, model.n_verts, 3), np.float32)
 
 
+def sample_latents(model, seed: int, indices, temperature: float = 1.0) -> np.ndarray:
+    """(len(indices), Z) latents of faces ``indices`` of ``seed``: eps from (seed, i) alone,
+    through the model's sampling prior (identity unless fitted, see fit_prior)."""
+    eps = latents(seed, indices, model.config.latent_size, temperature).astype(np.float64)
+    mean = model.prior_mean.double().numpy()
+    scale = model.prior_scale.double().numpy()
+    # Row by row (a broadcast product and a sum, not a matrix product) so face i's latent is
+    # bit-identical whatever the batch it is drawn in.
+    return (mean + (eps[:, None, :] * scale[None]).sum(-1)).astype(np.float32)
+
+
 def sample_faces(model, count: int, seed: int, *, start: int = 0, temperature: float = 1.0) -> np.ndarray:
     """Faces start .. start+count-1 of ``seed``: (count, V, 3) float32 mm."""
-    z = latents(seed, range(start, start + count), model.config.latent_size, temperature)
-    return decode(model, z)
+    return decode(model, sample_latents(model, seed, range(start, start + count), temperature))
 
 
 def write_samples(model, template, count: int, seed: int, out: str | os.PathLike, *,

@@ -276,3 +276,37 @@ def test_standardizing_the_latent_keeps_reconstructions(trained, tiny):
     np.testing.assert_allclose(mu.mean(0).numpy(), 0.0, atol=1e-4)
     np.testing.assert_allclose(mu.std(0).numpy(), 1.0, atol=1e-3)
     assert len(stats["std"]) == model.config.latent_size
+
+
+def test_the_fitted_prior_matches_the_training_latents_and_export_keeps_it(trained, tiny, tmp_path):
+    from click.testing import CliRunner
+
+    from facegen.cli import main
+    from facegen.model.checkpoint import read_config
+    from facegen.model.partvae import fit_prior
+    from facegen.sample import sample_latents
+
+    ds, template = tiny
+    model = load_shape_model(trained, template)
+    np.testing.assert_array_equal(model.prior_scale.numpy(), np.eye(model.config.latent_size))  # old run: identity
+    x = torch.from_numpy(np.asarray(ds.vertices, dtype=np.float32))
+    with torch.no_grad():
+        before = model.decode(model.encode(x)[0])
+    stats = fit_prior(model, x)
+    with torch.no_grad():
+        mu, _ = model.encode(x)
+        assert float((model.decode(mu) - before).abs().max()) < 1e-3
+    z = sample_latents(model, 0, range(4000))
+    np.testing.assert_allclose(np.cov(z.T), np.cov(mu.numpy().T), atol=0.15)
+    np.testing.assert_allclose(z.mean(0), mu.numpy().mean(0), atol=0.1)
+    assert 0 <= stats["mean_abs_correlation"] <= stats["max_abs_correlation"] <= 1
+    # Face i of a seed is the same whatever else is drawn.
+    np.testing.assert_array_equal(sample_latents(model, 5, [3]), sample_latents(model, 5, range(6))[3:4])
+
+    result = CliRunner().invoke(main, ["train", "export", str(trained), str(tmp_path / "m"), "--data", str(ds.path)])
+    assert result.exit_code == 0, result.output
+    shipped = load_shape_model(tmp_path / "m", template)
+    refit = load_shape_model(trained, template)
+    fit_prior(refit, x[: len(ds.split(0.2)[0])])  # the export fits on the training split
+    np.testing.assert_allclose(shipped.prior_scale.numpy(), refit.prior_scale.numpy(), atol=1e-6)  # kept float32
+    assert read_config(tmp_path / "m")["prior"]["faces"] == len(ds.split(0.2)[0])

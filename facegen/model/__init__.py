@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..errors import BadInputError, MissingInputError
 from .checkpoint import check_template, load_state_into, read_config, read_weights
-from .partvae import ShapeModelConfig, ShapeVAE, build_model
+from .partvae import OPTIONAL_BUFFERS, ShapeModelConfig, ShapeVAE, build_model
 from .store import model_dirs
 
 DEFAULT_SHAPE_MODEL = "shape-ict"
@@ -49,7 +49,7 @@ def load_shape_model(name_or_path=None, template=None, *, src=None) -> ShapeVAE:
         raise BadInputError(f"architecture cannot be read ({e})", path=folder / "config.json", key="architecture") from None
     state = read_weights(folder)
     model = build_model(arch, template, np.zeros((template.n_verts, 3), np.float32), 1.0)
-    load_state_into(model, {k: v.float() for k, v in state.items()}, folder)
+    load_state_into(model, {k: v.float() for k, v in state.items()}, folder, optional=OPTIONAL_BUFFERS)
     model.eval()
     model.source = folder
     model.training_val_fraction = float(config.get("training", {}).get("val_fraction", 0.2))

@@ -72,9 +72,12 @@ def check_template(config: dict, template_hash: str, folder) -> None:
         )
 
 
-def load_state_into(module: torch.nn.Module, state: dict[str, torch.Tensor], folder) -> None:
-    """Load weights strictly; a name or shape mismatch means config and weights disagree."""
+def load_state_into(module: torch.nn.Module, state: dict[str, torch.Tensor], folder,
+                    optional: tuple[str, ...] = ()) -> None:
+    """Load weights strictly; a name or shape mismatch means config and weights disagree.
+    Tensors named in ``optional`` may be absent (they keep the module's defaults)."""
     own = module.state_dict()
+    state = {**{k: own[k] for k in optional if k in own and k not in state}, **state}
     missing = sorted(set(own) - set(state))
     extra = sorted(set(state) - set(own))
     if missing or extra:
@@ -91,18 +94,21 @@ def load_state_into(module: torch.nn.Module, state: dict[str, torch.Tensor], fol
 
 
 def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool = True,
-                 keep_full: tuple[str, ...] = ("mean_face", "std")) -> None:
+                 keep_full: tuple[str, ...] = ("mean_face", "std", "prior_mean", "prior_scale"),
+                 state: dict[str, torch.Tensor] | None = None, extra: dict | None = None) -> None:
     """Copy a trained model to ``dst`` for shipping: weights (optionally float16) and config.
 
     Tensors named in ``keep_full`` stay float32 (the mean face needs better than fp16's
-    0.06 mm steps at 100 mm). The training state is not copied.
+    0.06 mm steps at 100 mm). The training state is not copied. ``state`` replaces the run's
+    weights (a model changed after training, e.g. by fit_prior); ``extra`` adds config keys.
     """
     config = read_config(src)
-    state = read_weights(src)
+    state = read_weights(src) if state is None else {k: v.detach().contiguous() for k, v in state.items()}
     if half:
         state = {k: v if k in keep_full or not v.is_floating_point() else v.half() for k, v in state.items()}
     body = {k: v for k, v in config.items() if k not in ("format_version", "torch_version")}
     body["weights_dtype"] = "float16" if half else "float32"
+    body.update(extra or {})
     save_checkpoint(dst, state, body)
     metrics = Path(src) / "metrics.jsonl"
     if metrics.exists():

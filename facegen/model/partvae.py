@@ -148,6 +148,10 @@ class ShapeVAE(nn.Module):
         self.decoder = MeshDecoder(whole, config.decoder_channels, config.K, config.latent_size)
         self.register_buffer("mean_face", torch.as_tensor(np.asarray(mean_face), dtype=torch.float32))
         self.register_buffer("std", torch.tensor(float(std), dtype=torch.float32))
+        # Sampling prior z = prior_mean + prior_scale @ eps, eps ~ N(0, I): the identity until
+        # fit_prior() matches it to the training faces' latents (docs/shape-model.md).
+        self.register_buffer("prior_mean", torch.zeros(config.latent_size))
+        self.register_buffer("prior_scale", torch.eye(config.latent_size))
 
     @property
     def n_verts(self) -> int:
@@ -176,6 +180,10 @@ class ShapeVAE(nn.Module):
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """z (B, Z) -> verts (B, V, 3) mm."""
         return self.denormalize(self.decoder(z))
+
+    def prior_latent(self, eps: torch.Tensor) -> torch.Tensor:
+        """eps (B, Z) standard normal -> z (B, Z) under the sampling prior."""
+        return self.prior_mean + eps @ self.prior_scale.T
 
 
 def build_model(config: ShapeModelConfig, template, mean_face: np.ndarray, std: float) -> ShapeVAE:
@@ -211,3 +219,28 @@ def standardize_latent(model: ShapeVAE, verts_mm: torch.Tensor) -> dict:
             enc.fc_mu.bias.sub_(m[sl]).div_(s[sl])
             enc.fc_logvar.bias -= 2 * torch.log(s[sl])
     return {"mean": m.tolist(), "std": s.tolist()}
+
+
+OPTIONAL_BUFFERS = ("prior_mean", "prior_scale")  # absent from checkpoints made before the prior existed
+
+
+def fit_prior(model: ShapeVAE, verts_mm: torch.Tensor) -> dict:
+    """Fit the sampling prior to the training faces' posterior means: first the diagonal
+    standardization (standardize_latent), then a full Gaussian N(m, L L^T) over the result.
+
+    A lightly regularized VAE (the thesis's 1e-3 KL against the summed L1 of eq. 2.4) leaves the
+    aggregate posterior correlated across parts; independent N(0, 1) draws then make faces too
+    alike (measured in docs/shape-model.md). Drawing z = m + L eps keeps "eps ~ N(0, 1)" per
+    (seed, index) and gives the data's spread; editing, which works in z, is unaffected.
+    """
+    stats = standardize_latent(model, verts_mm)
+    with torch.no_grad():
+        mus = torch.cat([model.encode(verts_mm[i : i + 64])[0] for i in range(0, len(verts_mm), 64)]).double()
+        m = mus.mean(0)
+        cov = torch.cov(mus.T) + 1e-6 * torch.eye(mus.shape[1], dtype=torch.float64)
+        model.prior_mean.copy_(m.float())
+        model.prior_scale.copy_(torch.linalg.cholesky(cov).float())
+        corr = torch.corrcoef(mus.T)
+        off = corr[~torch.eye(len(corr), dtype=torch.bool)].abs()
+    return {"standardize": stats, "faces": int(len(verts_mm)),
+            "mean_abs_correlation": float(off.mean()), "max_abs_correlation": float(off.max())}
