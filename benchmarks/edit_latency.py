@@ -6,7 +6,7 @@
 Each case is one mirrored handle pair on a landmark off the mid-plane, on a face from a fixed
 latent; only the handles' part's 8-dim sub-latent moves. Variants, run interleaved in one
 process (the machine's speed drifts over minutes, PERF.md):
-- ``reference``: ``facegen.edit.edit`` (autograd through the model, torch.optim.Adam);
+- ``reference``: ``facegen.edit.edit`` with ``solver="reference"`` (autograd through the model, torch.optim.Adam);
 - ``fast_adam``: ``facegen.fastedit.FastEditor.edit`` with ``solver="adam"`` (the same method);
 - ``fast_lm``: the same with ``solver="lm"`` (Levenberg-Marquardt on a smoothed eq. 2.7).
 Times are of the whole edit call (face decode, handles, optimization, final decode, metrics).
@@ -18,6 +18,7 @@ the handle residual, delta_in / delta_out (mm) and max |dz| against the referenc
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 import json
 import os
 import platform
@@ -90,9 +91,9 @@ def main() -> None:
         face0 = model.decode(torch.as_tensor(z)[None])[0].numpy().astype(np.float64)
 
     variants = {
-        "reference": lambda h: edit(model, template, z, h, options),
-        "fast_adam": lambda h: editor.edit(template, z, h, options, solver="adam"),
-        "fast_lm": lambda h: editor.edit(template, z, h, options, solver="lm", lm_iterations=args.lm_iterations),
+        "reference": lambda h: edit(model, template, z, h, replace(options, solver="reference")),
+        "fast_adam": lambda h: editor.edit(template, z, h, replace(options, solver="adam")),
+        "fast_lm": lambda h: editor.edit(template, z, h, replace(options, solver="lm"), lm_iterations=args.lm_iterations),
     }
     handles = {name: [Handle(name, displacement=d, symmetric=True)] for name, d in CASES}
     for h in handles.values():  # warm-up (allocator, MKL, the per-mask cache)

@@ -67,11 +67,16 @@ def measure(model_path, data, template, samples: int) -> dict:
         "training": {"minutes": config["metrics"]["train_minutes"], "epochs": config["metrics"]["epochs_done"],
                      "recipe": config["training"]},
         "weights_mb": round((Path(model_path) / "weights.safetensors").stat().st_size / 2**20, 1),
+        "prior": config.get("prior"),
     }
 
 
 def card(result: dict, base: dict | None, template, license_text: str) -> str:
     r, s, d, t = result["recon"], result["samples"], result["decode"], result["training"]
+    prior = result.get("prior")
+    prior_row = (f"z = m + L eps, eps ~ N(0, 1) from (seed, index): the latent standardized per dimension and a full "
+                 f"Gaussian fitted to the {prior['faces']} training faces' latents at export (their mean absolute "
+                 f"correlation is {prior['mean_abs_correlation']:.2f}; docs/shape-model.md)") if prior else "z ~ N(0, 1)"
     recipe = t["recipe"]
     parts = template.parts.names
     rows = "\n".join(
@@ -107,7 +112,9 @@ with one Chebyshev encoder per part (8 parts x 8 dims = 64-dim latent) and one d
 | architecture | part encoders Cheb(16) . down x2 . Cheb(32) . down x2 . FC -> mu, logvar (8); decoder FC . Cheb(32) . up . Cheb(16) . up . Cheb(3); K = 6, ELU; hierarchy 11,248 / 5,624 / 2,812 vertices |
 | normalization | (x - mean face of the training split) / one global std ({result.get('std_mm', 0):.3f} mm) |
 | recipe | L1 + {recipe['w_kl']:g} KL + w_con x contrastive (eq. 2.6, U(-{recipe['contrastive_range']:g}, {recipe['contrastive_range']:g})), w_con {recipe['w_con']:g} x {recipe['w_con_growth']:g} per epoch; Adam {recipe['lr']:g}, x{recipe['lr_decay']:g} per epoch, {recipe['warmup_steps']}-step linear warm-up; batch {recipe['batch_size']}; {recipe['epochs']} epochs; seed {recipe['seed']} |
-| contrastive term | `{recipe['contrastive']}`: {"one random part per face per step, scaled by the part count (an unbiased estimate of the sum over parts with one extra decode instead of eight; docs/training.md compares it with the full sum)" if recipe['contrastive'] == 'sampled' else recipe['contrastive']} |
+| loss reduction | `{recipe.get('reduction', 'mean')}`: {"the L1 terms of eq. 2.4 and 2.6 as written, norms summed over the 3V coordinates (mean over the batch), so the 1e-3 KL is weak against them" if recipe.get('reduction') == 'sum' else "L1 terms averaged over coordinates"} |
+| contrastive term | `{recipe['contrastive']}`: {"one random part per face per step, scaled by the part count (an unbiased estimate of the sum over parts with one extra decode instead of eight; docs/shape-model.md compares it with the full sum)" if recipe['contrastive'] == 'sampled' else recipe['contrastive']} |
+| sampling prior | {prior_row} |
 | training time | {t['minutes']:.1f} minutes, {t['epochs']} epochs, on this 2-core CPU ({result['cpu']}), torch {torch.__version__}, 2 threads |
 | weights | `weights.safetensors`, {result['weights_mb']} MB (float16; decoded in float32) |
 

@@ -187,12 +187,15 @@ def train():
               help="L1 terms as means over coordinates, or as the L1 norms (sums) of eq. 2.4 and 2.6, "
                    "which makes the 1e-3 KL term 1/(3V) as strong.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--threads", type=click.IntRange(min=0), default=0, show_default=True,
+              help="CPU threads (0: all cores). Give 1 to each of two runs sharing 2 cores: OpenMP threads "
+                   "that wait on a descheduled sibling make a contended 2-thread run several times slower.")
 @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @_user_errors
 def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, seed,
-                    checkpoint_minutes, resume, src):
+                    threads, checkpoint_minutes, resume, src):
     """Train the part-based graph VAE (or the CoMA-style baseline) on a dataset.
 
     Under torchrun it trains data-parallel (gloo on CPU, NCCL on GPU) with the same results.
@@ -209,7 +212,7 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con,
     if contrastive is None:
         contrastive = "sampled" if kind == "part" else "none"
     config = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, contrastive=contrastive, w_con=w_con,
-                         w_con_growth=w_con_growth, reduction=reduction, seed=seed,
+                         w_con_growth=w_con_growth, reduction=reduction, seed=seed, threads=threads,
                          checkpoint_minutes=checkpoint_minutes)
     final = train_shape(data, out, kind=kind, config=config, resume=resume, src=src)
     if final:

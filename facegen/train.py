@@ -217,7 +217,9 @@ def train_shape(
     if mc.kind == "global" and config.contrastive != "none":
         raise BadInputError("the global baseline has no part encoders; train it with contrastive 'none'",
                             key="contrastive")
-    recipe = {"train": asdict(config), "architecture": mc.to_dict()}
+    # What defines the run (resume refuses another); threads and checkpoint cadence do not.
+    recipe = {"train": {k: v for k, v in asdict(config).items() if k not in ("threads", "checkpoint_minutes")},
+              "architecture": mc.to_dict()}
 
     torch.manual_seed(config.seed)
     model = build_model(mc, template, mean_face.numpy(), std)
@@ -236,8 +238,9 @@ def train_shape(
             raise BadInputError("the run in this folder used another recipe; start a new folder or drop --resume",
                                 path=out / "train_state.json", key="recipe")
         from .model.checkpoint import load_state_into, read_weights
+        from .model.partvae import OPTIONAL_BUFFERS
 
-        load_state_into(model, read_weights(out), out)
+        load_state_into(model, read_weights(out), out, optional=OPTIONAL_BUFFERS)
         if rank == 0:  # epochs logged after the last checkpoint are run again: drop their lines
             with atomic_path(out / "metrics.jsonl") as tmp:
                 tmp.write_text("".join(json.dumps(line) + "\n" for line in run.history))
