@@ -183,9 +183,9 @@ def train():
               help="Contrastive weight at epoch 0.")
 @click.option("--w-con-growth", type=click.FloatRange(min=0), default=1.1, show_default=True,
               help="Factor on the contrastive weight per epoch.")
-@click.option("--reduction", type=click.Choice(["mean", "sum"]), default="mean", show_default=True,
-              help="L1 terms as means over coordinates, or as the L1 norms (sums) of eq. 2.4 and 2.6, "
-                   "which makes the 1e-3 KL term 1/(3V) as strong.")
+@click.option("--reduction", type=click.Choice(["mean", "sum"]), default="sum", show_default=True,
+              help="L1 terms as the L1 norms (sums over coordinates) of eq. 2.4 and 2.6, or as means, "
+                   "which makes the 1e-3 KL term 3V times as strong (docs/shape-model.md).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--threads", type=click.IntRange(min=0), default=0, show_default=True,
               help="CPU threads (0: all cores). Give 1 to each of two runs sharing 2 cores: OpenMP threads "

@@ -50,7 +50,7 @@ class TrainConfig:
     # "mean": L1 terms averaged over vertices and coordinates; "sum": eq. 2.4 and 2.6 as written,
     # L1 norms summed over the V x 3 coordinates (mean over the batch). The two differ only in
     # how strong the KL term is: under "sum" 1e-3 KL is 1/(3V) as strong against the L1 terms.
-    reduction: str = "mean"
+    reduction: str = "sum"
     val_fraction: float = 0.2
     seed: int = 0
     checkpoint_minutes: float = 3.0
