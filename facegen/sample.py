@@ -30,11 +30,19 @@ def latents(seed: int, indices, size: int, temperature: float = 1.0) -> np.ndarr
 
 
 def decode(model, z: np.ndarray) -> np.ndarray:
-    """z (N, Z) -> vertices (N, V, 3) float32 mm, decoded in chunks without gradients."""
+    """z (N, Z) -> vertices (N, V, 3) float32 mm, decoded in chunks without gradients.
+
+    Every chunk is padded to DECODE_CHUNK rows: a dense product's rounding depends on the
+    matrix shape, not on the other rows' values, so a latent at a given row of a chunk decodes
+    to the same bits whatever its neighbours are.
+    """
     out = []
     with torch.no_grad():
         for start in range(0, len(z), DECODE_CHUNK):
-            out.append(model.decode(torch.from_numpy(z[start : start + DECODE_CHUNK])).numpy())
+            chunk = np.zeros((DECODE_CHUNK, z.shape[1]), np.float32)
+            n = min(DECODE_CHUNK, len(z) - start)
+            chunk[:n] = z[start : start + n]
+            out.append(model.decode(torch.from_numpy(chunk))[:n].numpy())
     return np.concatenate(out) if out else np.zeros((0, model.n_verts, 3), np.float32)
 
 
@@ -50,8 +58,16 @@ def sample_latents(model, seed: int, indices, temperature: float = 1.0) -> np.nd
 
 
 def sample_faces(model, count: int, seed: int, *, start: int = 0, temperature: float = 1.0) -> np.ndarray:
-    """Faces start .. start+count-1 of ``seed``: (count, V, 3) float32 mm."""
-    return decode(model, sample_latents(model, seed, range(start, start + count), temperature))
+    """Faces start .. start+count-1 of ``seed``: (count, V, 3) float32 mm.
+
+    Decoded in chunks aligned to multiples of DECODE_CHUNK, so face i sits at the same row of
+    the same chunk whatever ``start`` and ``count`` are: bit-identical output (see ``decode``).
+    """
+    first = start - start % DECODE_CHUNK
+    end = start + count
+    end += -end % DECODE_CHUNK
+    faces = decode(model, sample_latents(model, seed, range(first, end), temperature))
+    return faces[start - first : start - first + count]
 
 
 def write_samples(model, template, count: int, seed: int, out: str | os.PathLike, *,
