@@ -17,8 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import statistics
 import time
 from pathlib import Path
 
@@ -31,6 +29,7 @@ from torch.nn import functional as F
 from facegen.meshops import hierarchy_for_template
 from facegen.model.chebconv import ChebConv, SparseOperator
 from facegen.template import load_template
+from common import cpu_name, summary_ms  # noqa: E402
 
 LATENT = 56
 K = 6
@@ -114,20 +113,6 @@ def _time(fn, repeats):
     return out
 
 
-def _summary(samples):
-    q = np.percentile(samples, [25, 75])
-    return {"median_ms": round(statistics.median(samples), 2), "min_ms": round(min(samples), 2),
-            "iqr_ms": [round(float(q[0]), 2), round(float(q[1]), 2)], "n": len(samples)}
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def main() -> None:
@@ -176,10 +161,10 @@ def main() -> None:
         "max_abs_difference_between_variants": diff,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
-        "cpu": _cpu_name(),
+        "cpu": cpu_name(),
         "cpu_count": os.cpu_count(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "results": {case: {name: _summary(s) for name, s in per.items()} for case, per in samples.items()},
+        "results": {case: {name: summary_ms(s) for name, s in per.items()} for case, per in samples.items()},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".json.tmp")

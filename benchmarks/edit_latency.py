@@ -21,7 +21,6 @@ import argparse
 from dataclasses import replace
 import json
 import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ from facegen.edit import EditOptions, Handle, edit
 from facegen.fastedit import FastEditor
 from facegen.model import load_shape_model
 from facegen.template import load_template
+from common import cpu_name, summary_ms  # noqa: E402
 
 # (landmark, displacement mm): all off the mid-plane, each mirrored (symmetric=True)
 CASES = [
@@ -50,20 +50,6 @@ def _loss(result, face0, w_reg):
                  + w_reg * np.abs(result.verts[others] - face0[others]).mean())
 
 
-def _summary(samples_ms):
-    q = np.percentile(samples_ms, [25, 75])
-    return {"median_ms": round(statistics.median(samples_ms), 2), "min_ms": round(min(samples_ms), 2),
-            "iqr_ms": [round(float(q[0]), 2), round(float(q[1]), 2)], "n": len(samples_ms)}
-
-
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def main() -> None:
@@ -141,13 +127,13 @@ def main() -> None:
         "latent_size": int(model.config.latent_size),
         "torch": torch.__version__,
         "threads": args.threads,
-        "cpu": _cpu_name(),
+        "cpu": cpu_name(),
         "cpu_count": os.cpu_count(),
         "loadavg_before_after": [list(load_before), list(load_after)],
         "note": args.note,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "editor_build_s": round(build_s, 4),
-        "results": {name: _summary(times[name]) for name in variants},
+        "results": {name: summary_ms(times[name]) for name in variants},
         "breakdown_median_ms": {name: {k.replace("_s", "_ms"): round(statistics.median(v), 2) for k, v in parts.items()}
                                 for name, parts in breakdown.items()},
         "cases": cases,

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -45,6 +44,7 @@ from facegen.meshops.hierarchy import WHOLE, cache_key, cache_path, hierarchy_fo
 from facegen.model.partvae import ShapeModelConfig, build_model
 from facegen.template import _assemble, load_template, poly_parts
 from facegen.template.parts import Parts
+from common import cpu_name  # noqa: E402
 
 LANDMARK = "mouth_corner_left"
 DISPLACEMENT = (1.5, 1.0, 2.0)
@@ -209,15 +209,6 @@ def run_edit(case, options) -> tuple[float, object]:
 
 # ---- report ------------------------------------------------------------------------------
 
-def _cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
-
 
 def scaling(rows: list[dict]) -> dict:
     """Linear fit, log-log exponent, and the pairwise 'at most linear' check (sizes ascending)."""
@@ -301,7 +292,7 @@ def main() -> None:
                 "VAEs on the template decimated / as is / subdivided",
         "torch": torch.__version__,
         "threads": args.threads,
-        "cpu": _cpu_name(),
+        "cpu": cpu_name(),
         "cpu_count": os.cpu_count(),
         "loadavg_before_after": [list(load_before), list(load_after)],
         "note": args.note,

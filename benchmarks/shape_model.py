@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import sys
 import time
@@ -28,6 +27,7 @@ from facegen.evaluate import locality_report, recon_report, sample_report  # noq
 from facegen.model import load_shape_model  # noqa: E402
 from facegen.model.checkpoint import read_config  # noqa: E402
 from facegen.sample import latents  # noqa: E402
+from common import cpu_name  # noqa: E402
 
 
 def decode_throughput(model, batch: int = 64, repeats: int = 12) -> dict:
@@ -43,15 +43,6 @@ def decode_throughput(model, batch: int = 64, repeats: int = 12) -> dict:
     return {"batch": batch, "repeats": repeats, "median_s": med, "faces_per_second": batch / med,
             "threads": torch.get_num_threads()}
 
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def measure(model_path, data, template, samples: int) -> dict:

@@ -1,0 +1,26 @@
+"""Helpers shared by the benchmark scripts: the machine's name and timing summaries."""
+
+from __future__ import annotations
+
+import platform
+import statistics
+from pathlib import Path
+
+import numpy as np
+
+
+def cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def summary_ms(samples_ms) -> dict:
+    """Median, minimum and interquartile range of timings in ms."""
+    q = np.percentile(samples_ms, [25, 75])
+    return {"median_ms": round(statistics.median(samples_ms), 2), "min_ms": round(min(samples_ms), 2),
+            "iqr_ms": [round(float(q[0]), 2), round(float(q[1]), 2)], "n": len(samples_ms)}
