@@ -50,3 +50,19 @@ def tiny_dataset(folder, count: int = 24, n: int = 12, seed: int = 0):
     import_scans(scans, folder / "data", template_mesh=folder / "tiny.obj", parts=folder / "tiny_parts.yaml",
                  progress=False)
     return folder / "data"
+
+
+def tiny_trained_model(folder, epochs: int = 4):
+    """Train the tiny grid model in ``folder``: (model, template, dataset path)."""
+    from pathlib import Path
+
+    from facegen.data import load_dataset
+    from facegen.model import load_shape_model
+    from facegen.train import TrainConfig, train_shape
+
+    folder = Path(folder)
+    data = tiny_dataset(folder)
+    train_shape(data, folder / "model", config=TrainConfig(epochs=epochs, batch_size=4, warmup_steps=2,
+                                                            checkpoint_minutes=0.0, threads=1), progress=False)
+    template = load_dataset(data).template()
+    return load_shape_model(folder / "model", template), template, data

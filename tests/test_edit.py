@@ -2,24 +2,16 @@
 
 import numpy as np
 import pytest
-from synthetic import tiny_dataset
+from synthetic import tiny_trained_model
 
-from facegen.data import load_dataset
 from facegen.edit import EditOptions, Handle, edit, edit_sequence, edited_parts, resolve_handles
 from facegen.errors import BadInputError
-from facegen.model import load_shape_model
-from facegen.train import TrainConfig, train_shape
 
 
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("edit")
-    data = tiny_dataset(folder)
-    ds = load_dataset(data)
-    train_shape(data, folder / "model", config=TrainConfig(epochs=4, batch_size=4, warmup_steps=2,
-                                                            checkpoint_minutes=0.0, threads=1), progress=False)
-    template = ds.template()
-    return load_shape_model(folder / "model", template), template
+    model, template, _ = tiny_trained_model(tmp_path_factory.mktemp("edit"))
+    return model, template
 
 
 def _top_vertex(template):

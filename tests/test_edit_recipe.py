@@ -8,7 +8,7 @@ import textwrap
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from synthetic import tiny_dataset
+from synthetic import tiny_trained_model
 
 from facegen.cli import main
 from facegen.data import load_dataset
@@ -16,8 +16,6 @@ from facegen.edit_recipe import parse_recipe
 from facegen.edit_report import run_recipe
 from facegen.errors import BadInputError, MissingInputError
 from facegen.io.obj import PolyMesh, read_obj, write_obj
-from facegen.model import load_shape_model
-from facegen.train import TrainConfig, train_shape
 
 GOOD = """\
 version: 1
@@ -115,12 +113,7 @@ def test_a_base_mesh_of_another_topology_is_refused(tmp_path, template):
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("recipe")
-    data = tiny_dataset(folder)
-    train_shape(data, folder / "model", config=TrainConfig(epochs=3, batch_size=4, warmup_steps=2,
-                                                            checkpoint_minutes=0.0, threads=1), progress=False)
-    template = load_dataset(data).template()
-    return load_shape_model(folder / "model", template), template, data
+    return tiny_trained_model(tmp_path_factory.mktemp("recipe"), epochs=3)
 
 
 def test_running_a_recipe_writes_meshes_pictures_and_a_report(tmp_path, tiny):

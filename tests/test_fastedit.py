@@ -5,25 +5,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
-from synthetic import tiny_dataset
+from synthetic import tiny_trained_model
 
-from facegen.data import load_dataset
 from facegen.edit import EditOptions, Handle, edit
 from facegen.errors import BadInputError
 from facegen.fastedit import FastEditor
-from facegen.model import load_shape_model
-from facegen.train import TrainConfig, train_shape
 
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("fastedit")
-    data = tiny_dataset(folder)
-    ds = load_dataset(data)
-    train_shape(data, folder / "model", config=TrainConfig(epochs=4, batch_size=4, warmup_steps=2,
-                                                            checkpoint_minutes=0.0, threads=1), progress=False)
-    template = ds.template()
-    model = load_shape_model(folder / "model", template)
+    model, template, _ = tiny_trained_model(tmp_path_factory.mktemp("fastedit"))
     return model, template, FastEditor(model)
 
 

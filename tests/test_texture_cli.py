@@ -25,12 +25,6 @@ from test_texture_gan import fake_albedo_set, save_tiny_gan  # noqa: E402
 TINY_UP = UpscalerConfig(scale=2, features=8, blocks=1, rdb_per_block=1, dense_layers=1, growth=4, up_features=8)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def make_cli() -> click.Group:

@@ -21,13 +21,6 @@ from facegen.texture.gan import Discriminator, GanConfig, Generator, ModulatedCo
 from facegen.texture.sample import load_texture_gan, sample_albedo
 from facegen.texture.train_gan import GanTrainConfig, train_texture_gan
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks run faster on one thread (and do not spin against other work on the machine)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 TINY = GanConfig(height=16, width=32, z_dim=8, w_dim=8, mapping_layers=2, channel_base=64, channel_max=16)

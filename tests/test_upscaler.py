@@ -34,12 +34,6 @@ from test_texture_gan import fake_albedo_set  # noqa: E402
 TINY = UpscalerConfig(scale=4, features=8, blocks=1, rdb_per_block=1, dense_layers=2, growth=4, up_features=8)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.mark.parametrize("scale", [2, 4, 8])
