@@ -49,8 +49,10 @@ def _interior(template, part: str, rings: int) -> np.ndarray:
 
 
 def edit_suite(template) -> list[SuiteEdit]:
-    """Three edits per part: push out along the normal at the part's middle, lift its top,
-    pull its front sideways (paired parts: the left piece, mirrored; 3-5 mm)."""
+    """Three edits per part: push out along the normal at the part's middle (8 mm), lift its
+    top (6 mm), pull its front forward or, for paired parts, its outer side outward (6 mm).
+    Paired parts: handles on the left piece, mirrored. Sizes like the thesis's figures 3.3-3.10
+    (delta_in 3.4-6.4 mm)."""
     from .render import vertex_normals
 
     normals = vertex_normals(template.verts, template.tris)
@@ -69,10 +71,10 @@ def edit_suite(template) -> list[SuiteEdit]:
         middle = cand[np.argmin(np.linalg.norm(pos - pos.mean(0), axis=1))]
         top = cand[np.argmax(pos[:, 1])]
         if paired:
-            third = ("sideways", cand[np.argmax(pos[:, 0])], (3.0, 0.0, 0.0))
+            third = ("sideways", cand[np.argmax(pos[:, 0])], (6.0, 0.0, 0.0))
         else:
-            third = ("forward", cand[np.argmax(pos[:, 2])], (0.0, 0.0, 3.0))
-        picks = [("out", middle, tuple(float(c) for c in 4.0 * normals[middle])), ("up", top, (0.0, 3.0, 0.0)), third]
+            third = ("forward", cand[np.argmax(pos[:, 2])], (0.0, 0.0, 6.0))
+        picks = [("out", middle, tuple(float(c) for c in 8.0 * normals[middle])), ("up", top, (0.0, 6.0, 0.0)), third]
         for label, v, d in picks:
             suite.append(SuiteEdit(f"{part} {label}", part, Handle(int(v), displacement=d, symmetric=paired)))
     return suite

@@ -22,7 +22,7 @@ def test_the_suite_covers_every_part_with_interior_handles(template):
         ring = template.adjacency[v].indices
         ring2 = np.unique(template.adjacency[ring].indices)
         assert (template.part_ids[ring2] == template.part_ids[v]).all()
-        assert 2.9 <= np.linalg.norm(s.handle.displacement) <= 4.1
+        assert 5.9 <= np.linalg.norm(s.handle.displacement) <= 8.1
         paired = template.parts.paired[template.parts.index(s.part)]
         assert s.handle.symmetric == paired
         if paired:
