@@ -106,7 +106,7 @@ with one Chebyshev encoder per part (8 parts x 8 dims = 64-dim latent) and one d
 | loss reduction | `{recipe.get('reduction', 'mean')}`: {"the L1 terms of eq. 2.4 and 2.6 as written, norms summed over the 3V coordinates (mean over the batch), so the 1e-3 KL is weak against them" if recipe.get('reduction') == 'sum' else "L1 terms averaged over coordinates"} |
 | contrastive term | `{recipe['contrastive']}`: {"one random part per face per step, scaled by the part count (an unbiased estimate of the sum over parts with one extra decode instead of eight; docs/shape-model.md compares it with the full sum)" if recipe['contrastive'] == 'sampled' else recipe['contrastive']} |
 | sampling prior | {prior_row} |
-| training time | {t['minutes']:.1f} minutes, {t['epochs']} epochs, on this 2-core CPU ({result['cpu']}), torch {torch.__version__}, 2 threads |
+| training time | {t['minutes']:.1f} minutes, {t['epochs']} epochs, on this 2-core CPU ({result['cpu']}), torch {torch.__version__}, 2 threads{'; ' + result['training_note'] if result.get('training_note') else ''} |
 | weights | `weights.safetensors`, {result['weights_mb']} MB (float16; decoded in float32) |
 
 ## Numbers (measured by `benchmarks/shape_model.py`, results in `benchmarks/results/shape_model.json`)
@@ -155,12 +155,14 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--card")
     ap.add_argument("--grid", help="write a sample grid PNG here")
+    ap.add_argument("--training-note", default="", help="what the card should say about how the run shared the machine")
     args = ap.parse_args()
     torch.set_num_threads(2)
     dataset = load_dataset(args.data)
     template = dataset.template()
     result = measure(args.model, args.data, template, args.samples)
     result["cpu"] = cpu_name()
+    result["training_note"] = args.training_note
     result["std_mm"] = float(load_shape_model(args.model, template).std)
     base = measure(args.baseline, args.data, template, args.samples) if args.baseline else None
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
