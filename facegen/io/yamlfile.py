@@ -128,7 +128,7 @@ class Located:
     def path(self) -> Path:
         """A path string, relative paths taken from the YAML file's folder."""
         p = Path(self.string()).expanduser()
-        return p if p.is_absolute() else self.file.parent / p
+        return p if p.is_absolute() else Path(os.path.normpath(self.file.parent / p))
 
 
 def _kind(value) -> str:
