@@ -26,11 +26,11 @@ from facegen.data import load_dataset  # noqa: E402
 from facegen.evaluate import locality_report, recon_report, sample_report  # noqa: E402
 from facegen.model import load_shape_model  # noqa: E402
 from facegen.model.checkpoint import read_config  # noqa: E402
-from facegen.sample import latents  # noqa: E402
+from facegen.sample import DECODE_CHUNK, latents  # noqa: E402
 from common import cpu_name  # noqa: E402
 
 
-def decode_throughput(model, batch: int = 64, repeats: int = 12) -> dict:
+def decode_throughput(model, batch: int = DECODE_CHUNK, repeats: int = 12) -> dict:
     z = torch.from_numpy(latents(0, range(batch), model.config.latent_size))
     with torch.no_grad():
         model.decode(z)  # warm-up
