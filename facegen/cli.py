@@ -289,11 +289,10 @@ def sample(count, seed, out, model_name, temperature, picture, src):
       facegen sample --count 1000 --seed 7 --temperature 0.8 --out out/crowd
       facegen sample --count 12 --out out/faces --picture out/faces.png
     """
-    from .model import load_shape_model
+    from .model import load_shape_model, model_template
     from .sample import write_samples
-    from .template import load_template
 
-    template = load_template(src)
+    template = model_template(model_name, src)
     model = load_shape_model(model_name, template)
     paths = write_samples(model, template, count, seed, out, temperature=temperature)
     click.echo(f"wrote {len(paths)} faces to {out}")
@@ -329,14 +328,14 @@ def edit_cmd(recipe, out, model_name, overwrite, no_pictures, src):
       facegen edit recipes/nose-and-lips.yaml
       facegen edit recipes/nose-and-lips.yaml --out out/edits --overwrite
     """
-    from .edit_recipe import parse_recipe
+    from .edit_recipe import parse_recipe, recipe_model
     from .edit_report import run_recipe
-    from .model import load_shape_model
-    from .template import load_template
+    from .model import load_shape_model, model_template
 
-    template = load_template(src)
+    name = model_name or recipe_model(recipe)
+    template = model_template(name, src)
     parsed = parse_recipe(recipe, template, out=out)
-    model = load_shape_model(model_name or parsed.model, template)
+    model = load_shape_model(name, template)
     report = run_recipe(parsed, model, template, overwrite=overwrite, pictures=not no_pictures)
     s = report.get("summary")
     if s:

@@ -171,6 +171,12 @@ def _read_base_obj(p: Located, template) -> np.ndarray:
     return mesh.verts
 
 
+def recipe_model(path) -> str | None:
+    """The recipe's ``model`` (checked), read before the template it needs is known."""
+    doc = read_yaml_located(path, "edit recipe")
+    return doc.child("model").string() if "model" in doc.value else None
+
+
 def parse_recipe(path, template, *, out: str | Path | None = None) -> EditRecipe:
     """Read and check an edit recipe against ``template`` (landmarks, vertices, base meshes)."""
     doc = read_yaml_located(path, "edit recipe")

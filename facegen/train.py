@@ -247,10 +247,18 @@ def train_shape(
     elif (out / "train_state.json").exists() and rank == 0:
         raise BadInputError("holds a training run already; pass --resume to continue it", path=out)
 
+    template_info = {"name": template.name, "hash": template.hash}
+    studio = dataset.meta["template"].get("files")
+    if studio and rank == 0:
+        # A studio template travels with the model, so it can be loaded without the dataset.
+        import shutil
+
+        shutil.copytree(dataset.path / "template", out / "template", dirs_exist_ok=True)
+        template_info.update(files=studio, units=dataset.meta["template"].get("units", "mm"))
     meta = {
         "kind": "shape",
         "architecture": mc.to_dict(),
-        "template": {"name": template.name, "hash": template.hash},
+        "template": template_info,
         "normalization": {"mean_face": "buffer 'mean_face' (V, 3) mm, mean of the training split",
                           "std_mm": std, "input": "(verts_mm - mean_face) / std_mm"},
         "data": {"path": str(Path(data)), "count": len(dataset), "train": len(train_idx), "val": len(val_idx),

@@ -49,3 +49,18 @@ def test_sample_with_a_missing_model_exits_3(kit_dir, tmp_path):
                                        str(tmp_path / "nope"), "--src", str(kit_dir)])
     assert result.exit_code == 3 and "nope" in result.output
     assert not (tmp_path / "o").exists()
+
+
+def test_a_studio_model_samples_on_its_own_template(tmp_path):
+    """A model trained on a studio template carries it: `facegen sample` needs no ICT kit."""
+    from synthetic import tiny_trained_model
+
+    model, template, _ = tiny_trained_model(tmp_path / "run", epochs=1)
+    shipped = tmp_path / "shipped"
+    assert CliRunner().invoke(main, ["train", "export", str(tmp_path / "run" / "model"), str(shipped)]).exit_code == 0
+    out = tmp_path / "faces"
+    result = CliRunner().invoke(main, ["sample", "--count", "2", "--model", str(shipped), "--out", str(out),
+                                       "--src", str(tmp_path / "no-kit-here")])
+    assert result.exit_code == 0, result.output
+    mesh = read_obj(out / "face_0_00001.obj")
+    np.testing.assert_array_equal(mesh.polys, template.polys)

@@ -26,6 +26,22 @@ def resolve_model(name_or_path: str | os.PathLike | None, default: str = DEFAULT
     raise MissingInputError(f"model '{name}' not found in {', '.join(str(d) for d in model_dirs())}")
 
 
+def model_template(name_or_path=None, src=None):
+    """The template a model was trained on: a studio template stored in the model folder, or
+    the ICT template (from ``src``). A studio model's folder carries ``template/``."""
+    from ..template import load_template
+
+    folder = resolve_model(name_or_path)
+    info = read_config(folder).get("template", {})
+    files = info.get("files")
+    if not files:
+        return load_template(src)
+    t = folder / "template"
+    return load_template(mesh=t / files["mesh"], parts=t / files["parts"],
+                         landmarks=t / files["landmarks"] if files.get("landmarks") else None,
+                         units=info.get("units", "mm"))
+
+
 def load_shape_model(name_or_path=None, template=None, *, src=None) -> ShapeVAE:
     """Load a shape model (default: the shipped one) for ``template`` (default: the ICT template).
 
@@ -56,4 +72,5 @@ def load_shape_model(name_or_path=None, template=None, *, src=None) -> ShapeVAE:
     return model
 
 
-__all__ = ["ShapeModelConfig", "ShapeVAE", "build_model", "load_shape_model", "resolve_model", "DEFAULT_SHAPE_MODEL"]
+__all__ = ["ShapeModelConfig", "ShapeVAE", "build_model", "load_shape_model", "model_template", "resolve_model",
+           "DEFAULT_SHAPE_MODEL"]

@@ -110,6 +110,10 @@ def export_model(src: str | os.PathLike, dst: str | os.PathLike, *, half: bool =
     body["weights_dtype"] = "float16" if half else "float32"
     body.update(extra or {})
     save_checkpoint(dst, state, body)
+    if (Path(src) / "template").is_dir():  # a studio template travels with its model
+        import shutil
+
+        shutil.copytree(Path(src) / "template", Path(dst) / "template", dirs_exist_ok=True)
     metrics = Path(src) / "metrics.jsonl"
     if metrics.exists():
         with atomic_path(Path(dst) / "metrics.jsonl") as tmp:
