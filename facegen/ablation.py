@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .edit import EditOptions, Handle, edit, edited_parts, resolve_handles
+from .edit import EditOptions, Handle, edit, edit_metrics, edited_parts, resolve_handles
 
 INTERIOR_RINGS = 3
 
@@ -120,19 +120,15 @@ def linear_edit(lm: LinearModel, template, base: np.ndarray, handles: list[Handl
 
 
 def _metrics(template, face0, face, vertices, targets, seconds) -> dict:
-    parts = edited_parts(template, vertices)
-    inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
-    moved = np.linalg.norm(face - face0, axis=1)
-    return {"delta_in": float(moved[inside].mean()), "delta_out": float(moved[~inside].mean()),
-            "residual": float(np.linalg.norm(face[vertices] - targets, axis=1).mean()), "seconds": seconds}
+    d_in, d_out, residual = edit_metrics(template, face0, face, edited_parts(template, vertices), vertices, targets)
+    return {"delta_in": d_in, "delta_out": d_out, "residual": residual, "seconds": seconds}
 
 
 def _vae_edit(model, template, base: np.ndarray, handles, options: EditOptions) -> dict:
     with torch.no_grad():
         z, _ = model.encode(torch.as_tensor(base, dtype=torch.float32)[None])
-        face0 = model.decode(z)[0].numpy().astype(np.float64)
-    r = edit(model, template, z[0].numpy(), handles, options)
-    return _metrics(template, face0, r.verts, r.vertices, r.targets, r.seconds)
+    r = edit(model, template, z[0].numpy(), handles, options)  # measured from the decoded base
+    return {"delta_in": r.delta_in, "delta_out": r.delta_out, "residual": r.residual, "seconds": r.seconds}
 
 
 def run_ablation(template, base_faces: np.ndarray, train_faces: np.ndarray, model, *, no_contrastive=None,

@@ -129,20 +129,28 @@ def free_mask(model, template, parts: tuple[str, ...], scope: str) -> np.ndarray
     return free
 
 
+def edit_metrics(template, face0, face, parts, vertices, targets) -> tuple[float, float, float]:
+    """Section 3.3: (delta_in, delta_out, residual) in mm for an edit of ``parts``."""
+    moved = np.linalg.norm(np.asarray(face, np.float64) - np.asarray(face0, np.float64), axis=1)
+    inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
+    delta_out = float(moved[~inside].mean()) if (~inside).any() else 0.0
+    residual = float(np.linalg.norm(np.asarray(face, np.float64)[vertices] - targets, axis=1).mean())
+    return float(moved[inside].mean()), delta_out, residual
+
+
 def edit_result(template, z_new, face0, face, parts, vertices, targets, iterations, seconds, losses) -> EditResult:
     """Package an edit with the section 3.3 metrics (mm)."""
-    face0, face = np.asarray(face0, np.float64), np.asarray(face, np.float64)
-    moved = np.linalg.norm(face - face0, axis=1)
-    inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
+    face = np.asarray(face, np.float64)
+    delta_in, delta_out, residual = edit_metrics(template, face0, face, parts, vertices, targets)
     return EditResult(
         z=np.asarray(z_new, np.float32).reshape(-1),
         verts=face,
         parts=parts,
         vertices=vertices,
         targets=targets,
-        delta_in=float(moved[inside].mean()),
-        delta_out=float(moved[~inside].mean()) if (~inside).any() else 0.0,
-        residual=float(np.linalg.norm(face[vertices] - targets, axis=1).mean()),
+        delta_in=delta_in,
+        delta_out=delta_out,
+        residual=residual,
         iterations=iterations,
         seconds=seconds,
         losses=losses,
