@@ -1,0 +1,311 @@
+"""One asset of a recipe: latent, shape, edits, albedo, files. The per-item function of a batch run.
+
+Item i depends only on (recipe, i): its latent comes from the recipe seed and its position,
+its albedo from its own texture generator, and the computation runs on one torch thread, so
+the bytes it writes are the same in any shard, worker or order (on the same hardware and
+torch build: a different CPU may round differently).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .errors import BadInputError
+from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
+
+HEADER = "units: millimetres; axes: +y up, +z forward (the face looks down +z), +x toward the subject's left"
+NAMED_STREAM = 1_000_000  # named faces draw their albedo and resampled parts from (seed, NAMED_STREAM + i)
+THUMB_PX = 256
+
+
+def folder_hash(folder: Path) -> str:
+    """sha256 (16 hex) of a model folder's config.json and weights.safetensors."""
+    h = hashlib.sha256()
+    for name in ("config.json", "weights.safetensors"):
+        p = Path(folder) / name
+        if p.exists():
+            h.update(name.encode())
+            with open(p, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class Models:
+    """What every item needs, loaded once per process."""
+
+    shape: object
+    template: object
+    gan: object | None = None
+    upscaler: object | None = None
+    expressions: list | None = None
+    hashes: dict = field(default_factory=dict)
+
+
+def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Models:
+    """The shape model (and texture networks, expression shapes) a recipe asks for.
+
+    A missing model or kit raises before any item runs.
+    """
+    from .model import load_shape_model, model_template
+
+    name = model_name or recipe.model
+    template = model_template(name, src)
+    shape = load_shape_model(name, template)
+    models = Models(shape, template, hashes={"shape": folder_hash(shape.source), "template": template.hash})
+    tex = recipe.textures
+    if tex.enabled:
+        from .texture.sample import load_texture_gan, load_upscaler
+
+        models.gan = load_texture_gan(tex.model)
+        models.hashes["texture_gan"] = folder_hash(models.gan.source)
+        if tex.upscaler != "none":
+            models.upscaler = load_upscaler(tex.upscaler)
+            models.hashes["texture_upscaler"] = folder_hash(models.upscaler.source)
+        check_resolution(recipe, models)
+    if recipe.expressions:
+        from .assets.expressions import expression_deltas
+
+        if template.n_verts != 11248:
+            raise BadInputError("the ARKit expression shapes exist only for the ICT template", key="expressions")
+        models.expressions = expression_deltas(src)
+    return models
+
+
+def full_tile_px(models: Models) -> int:
+    s = models.upscaler.cfg.scale if models.upscaler is not None else 1
+    return models.gan.cfg.height * s
+
+
+def check_resolution(recipe: Recipe, models: Models) -> None:
+    res = recipe.textures.resolution
+    full = full_tile_px(models)
+    if res is not None and (res > full or full % res):
+        raise BadInputError(f"{res} px per tile: the texture models make {full} px tiles; choose {full} or a "
+                            f"power-of-two fraction of it", key="textures.resolution")
+
+
+# --- the latent -------------------------------------------------------------------------------
+
+def _random_key(recipe: Recipe, index: int) -> int:
+    """The stream index of item ``index``: random head k draws from (seed, k) like `facegen sample`."""
+    f = len(recipe.faces)
+    return index - f if index >= f else NAMED_STREAM + index
+
+
+def base_latent(models: Models, base: BaseFace) -> tuple[np.ndarray, float | None]:
+    """(z (Z,), encoding error mm or None): a seed's sampled z, or the encoder's mean for a mesh."""
+    from .sample import sample_latents
+
+    if base.kind == "seed":
+        return sample_latents(models.shape, base.seed, [base.index])[0], None
+    verts = torch.as_tensor(base.verts, dtype=torch.float32)[None]
+    with torch.no_grad():
+        mu, _ = models.shape.encode(verts)
+        decoded = models.shape.decode(mu)[0]
+    return mu[0].numpy(), float((decoded - verts[0]).norm(dim=1).mean())
+
+
+def apply_parts(models: Models, recipe: Recipe, index: int, z: np.ndarray,
+                controls: tuple[tuple[str, PartControl], ...], named: dict[str, np.ndarray]) -> np.ndarray:
+    """Part-wise control: each listed part's sub-latent resampled, taken from another face, or
+    scaled about the prior mean by its temperature."""
+    from .sample import sample_latents
+
+    z = np.array(z, np.float32)
+    cfg = models.shape.config
+    mean = models.shape.prior_mean.numpy()
+    for name, ctl in controls:
+        sl = cfg.part_slices()[models.template.parts.index(name)]
+        if ctl.resample:
+            # A whole fresh draw from this item's own stream, one stream per part.
+            part_seed = int(np.random.default_rng([recipe.seed, _random_key(recipe, index), 1 + sl.start]).integers(2**31))
+            z[sl] = sample_latents(models.shape, part_seed, [0])[0][sl]
+        elif isinstance(ctl.source, str):
+            z[sl] = named[ctl.source][sl]
+        elif ctl.source is not None:
+            z[sl] = base_latent(models, ctl.source)[0][sl]
+        z[sl] = mean[sl] + ctl.temperature * (z[sl] - mean[sl])
+    return z
+
+
+def item_latent(models: Models, recipe: Recipe, index: int, named: dict[str, np.ndarray] | None = None):
+    """(z before edits, encoding error or None) of item ``index``.
+
+    ``named`` caches the latents of named faces (other faces may take parts from them).
+    """
+    from .sample import sample_latents
+
+    named = {} if named is None else named
+    if index >= len(recipe.faces):
+        k = index - len(recipe.faces)
+        z = sample_latents(models.shape, recipe.seed, [k], recipe.random_temperature)[0]
+        return apply_parts(models, recipe, index, z, recipe.random_parts, named), None
+    face = recipe.faces[index]
+    for _, ctl in face.parts:
+        if isinstance(ctl.source, str) and ctl.source not in named:
+            k = next(i for i, g in enumerate(recipe.faces) if g.name == ctl.source)
+            named[ctl.source] = item_latent(models, recipe, k, named)[0]
+    z, error = base_latent(models, face.base)
+    return apply_parts(models, recipe, index, z, face.parts, named), error
+
+
+def decode_one(models: Models, z: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return models.shape.decode(torch.as_tensor(np.asarray(z, np.float32))[None])[0].numpy().astype(np.float64)
+
+
+# --- the albedo -------------------------------------------------------------------------------
+
+def texture_source(recipe: Recipe, index: int) -> tuple[int, int]:
+    """(seed, index) of item ``index``'s albedo: the face's own choice, a seed base's own pair,
+    the random head's (seed, k), else (recipe seed, NAMED_STREAM + i)."""
+    if index < len(recipe.faces):
+        face: FaceRecipe = recipe.faces[index]
+        if face.texture is not None:
+            return face.texture
+        if face.base.kind == "seed":
+            return face.base.seed, face.base.index
+    return recipe.seed, _random_key(recipe, index)
+
+
+def albedo_srgb8(models: Models, recipe: Recipe, index: int) -> np.ndarray:
+    """(H, 2H, 3) uint8 sRGB atlas of item ``index`` at the recipe's resolution."""
+    from .texture.albedo import downsample_atlas, from_srgb8, to_srgb8
+    from .texture.sample import sample_encoded
+
+    seed, k = texture_source(recipe, index)
+    enc = sample_encoded(models.gan, 1, seed, start=k, psi=recipe.textures.psi, upscaler=models.upscaler, batch=1)[0]
+    img = np.round(enc * 255.0).astype(np.uint8)
+    res = recipe.textures.resolution
+    if res is not None and res != img.shape[0]:
+        img = to_srgb8(downsample_atlas(from_srgb8(img), res))
+    return img
+
+
+def flat_albedo(px: int = 64) -> np.ndarray:
+    """A plain mid-grey atlas for textures: false (the assets still carry UVs and a material)."""
+    return np.full((px, 2 * px, 3), 188, np.uint8)
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """PNG-encode (H, W, 3) uint8 through OpenImageIO (deterministic for the same pixels)."""
+    from .io.images import write_image
+
+    with tempfile.TemporaryDirectory(prefix="facegen-png-") as d:
+        path = Path(d) / "image.png"
+        write_image(path, image)
+        return path.read_bytes()
+
+
+# --- the item ---------------------------------------------------------------------------------
+
+def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictures: bool = True,
+              named: dict | None = None) -> dict:
+    """Write item ``index`` into the (empty, staged) ``folder``; return its manifest data.
+
+    The returned dict has ``files`` {name: sha256}, ``metrics`` (deterministic) and ``seconds``
+    (the timing breakdown, kept out of the manifest).
+    """
+    from .assets.writer import write_asset
+    from .edit import edit
+    from .io.images import write_image
+    from .render import Camera, heat_map, render, side_by_side
+    from .texture.atlas import vertex_colors
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # same bits in every worker (see the module docstring)
+    try:
+        t = {}
+        clock = time.perf_counter()
+
+        def lap(name):
+            nonlocal clock
+            now = time.perf_counter()
+            t[name] = t.get(name, 0.0) + now - clock
+            clock = now
+
+        template = models.template
+        aid = item_id(recipe, index)
+        z, enc_error = item_latent(models, recipe, index, named)
+        verts = decode_one(models, z)
+        lap("decode")
+        metrics: dict = {"id": aid, "index": index, "encoding_error_mm": enc_error}
+        extra_files = {}
+        face = recipe.faces[index] if index < len(recipe.faces) else None
+        if face is not None:
+            metrics["base"] = face.base.describe()
+        if face is not None and face.edits:
+            from .assets.writer import obj_asset_bytes
+
+            obj, _ = obj_asset_bytes(template, verts, asset_id=aid,
+                                     header_lines=[f"facegen {aid}, before its edits", HEADER])
+            extra_files[f"{aid}_base.obj"] = obj
+            metrics["edits"] = []
+            for k, step in enumerate(face.edits, start=1):
+                result = edit(models.shape, template, z, list(step.handles), step.options)
+                moved = np.linalg.norm(result.verts - verts, axis=1)
+                row = {"name": step.name, "parts": list(result.parts),
+                       "handles": [{"vertex": int(v), "target_mm": [round(float(c), 4) for c in tg]}
+                                   for v, tg in zip(result.vertices, result.targets)],
+                       "delta_in_mm": round(result.delta_in, 6), "delta_out_mm": round(result.delta_out, 6),
+                       "residual_mm": round(result.residual, 6), "max_displacement_mm": round(float(moved.max()), 6),
+                       "iterations": result.iterations}
+                lap("edit")
+                if pictures:
+                    name = f"{aid}_edit{k:02d}_heat.png"
+                    extra_files[name] = png_bytes(heat_map(
+                        result.verts, template.tris, moved, size=240,
+                        title=f"{step.name}: in {result.delta_in:.2f}  out {result.delta_out:.2f} mm"))
+                    row["heat_map"] = name
+                    lap("pictures")
+                metrics["edits"].append(row)
+                z, verts = result.z, result.verts
+        if models.gan is not None:
+            albedo = albedo_srgb8(models, recipe, index)
+            metrics["texture"] = {"seed": texture_source(recipe, index)[0], "index": texture_source(recipe, index)[1],
+                                  "px": int(albedo.shape[0])}
+        else:
+            albedo = flat_albedo()
+        lap("texture")
+        png = png_bytes(albedo)
+        lap("png")
+        morphs = None
+        if models.expressions is not None:
+            morphs = models.expressions
+        header = [f"facegen {aid}: recipe item {index}, seed {recipe.seed}",
+                  f"models: {', '.join(f'{k} {v}' for k, v in sorted(models.hashes.items()))}", HEADER]
+        files = write_asset(folder, aid, template, verts, png, header_lines=header, morph_targets=morphs,
+                            formats=recipe.formats)
+        lap("write")
+        for name, body in extra_files.items():
+            (folder / name).write_bytes(body)
+            files[name] = hashlib.sha256(body).hexdigest()
+        if pictures:
+            colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
+            thumb = side_by_side([render(verts, template.tris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX))
+                                  for v in ("front", "three_quarter")], gap=0)
+            name = f"{aid}_thumb.png"
+            write_image(folder / name, thumb)
+            files[name] = hashlib.sha256((folder / name).read_bytes()).hexdigest()
+            lap("pictures")
+        return {"files": dict(sorted(files.items())), "metrics": metrics, "seconds": t}
+    finally:
+        torch.set_num_threads(threads)
+
+
+def describe_seconds(t: dict) -> str:
+    return ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in t.items())
+
+
+def default_jobs() -> int:
+    return max(1, min(os.cpu_count() or 1, 2))

@@ -1,0 +1,444 @@
+"""Recipes: one YAML schema for `facegen sample`, `facegen edit` and `facegen validate`.
+
+    version: 1
+    model: shape-ict              # optional: shape model name or folder
+    out: out/crowd                # optional: output folder, relative to the recipe
+    seed: 0                       # optional: the recipe seed; item i depends only on (seed, i)
+    formats: [obj, glb]           # optional: which files each asset gets
+    expressions: false            # optional: the kit's 53 ARKit shapes as glTF morph targets
+    textures:                     # optional: albedo maps (default on, 1024 px per UDIM tile)
+      enabled: true
+      model: texture-gan
+      upscaler: texture-upscaler  # or none: the GAN's own resolution
+      resolution: 1024            # px per tile: the GAN's, the upscaler's, or a power-of-two step between
+      psi: 1.0                    # truncation (below 1: more average maps)
+    options: {iterations: 50}     # optional: defaults for every edit
+    random:                       # optional: random heads after the listed faces
+      count: 100
+      temperature: 1.0
+      parts: {nose: {temperature: 1.4}}
+    faces:                        # optional: named heads, each from a base face, with edits
+      - name: wide-nose
+        base: {seed: 3}           # or {seed: 3, index: 7}, {obj: head.obj}, {dataset: data/ict1000, index: 12}
+        parts:                    # optional: part-wise control of the latent
+          nose: {temperature: 0.5}
+          mouth: {from: {seed: 4}}    # take the part from another face (a base, or the name of a face above)
+          eyes: {resample: true}      # draw this part anew from (seed, item)
+        texture: {seed: 5, index: 0}  # optional: another item's albedo
+        edits:
+          - name: wider nose
+            options: {lr: 0.05}   # optional: overrides for this edit
+            handles:
+              - {vertex: nose_wing_left, displacement: [3, 0, 0], symmetric: true}
+
+Items are the listed faces (0 .. F-1) then the random heads (F .. F+count-1). Everything is
+checked, base meshes included, before anything is computed or written; an error names
+``recipe.yaml:line`` and the key path. The JSON Schema is facegen/schemas/recipe.schema.json.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .edit import EditOptions, Handle
+from .errors import FacegenError
+from .io.yamlfile import Located, read_yaml_located
+
+RECIPE_VERSION = 1
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._ -]*$")
+OPTION_KEYS = ("iterations", "lr", "w_reg", "scope", "regularize", "solver")
+FORMATS = ("obj", "glb")
+TOP_KEYS = ("version", "model", "out", "seed", "formats", "expressions", "textures", "options", "random", "faces")
+
+
+@dataclass(frozen=True)
+class BaseFace:
+    """Where a face starts: a random seed (face ``index`` of ``facegen sample --seed``), an OBJ
+    with the template's topology, or an item of a dataset. ``verts`` holds the loaded mesh (mm)."""
+
+    kind: str  # "seed" | "obj" | "dataset"
+    seed: int = 0
+    index: int = 0
+    path: Path | None = None
+    verts: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def describe(self) -> str:
+        if self.kind == "seed":
+            return f"seed {self.seed} index {self.index}"
+        if self.kind == "obj":
+            return f"OBJ {self.path}"
+        return f"dataset {self.path} item {self.index}"
+
+    def fingerprint(self) -> dict:
+        """What identifies this base for resuming: for files, their content."""
+        if self.kind == "seed":
+            return {"seed": self.seed, "index": self.index}
+        digest = hashlib.sha256(np.ascontiguousarray(self.verts, "<f8").tobytes()).hexdigest()[:16]
+        return {self.kind: str(self.path), "index": self.index, "verts": digest}
+
+
+@dataclass(frozen=True)
+class EditStep:
+    name: str
+    handles: tuple[Handle, ...]
+    options: EditOptions
+
+
+@dataclass(frozen=True)
+class PartControl:
+    """Part-wise control of one sub-latent: scale it about the prior mean, draw it anew, or take
+    it from another face (``source``: a BaseFace or the name of a face listed earlier)."""
+
+    temperature: float = 1.0
+    resample: bool = False
+    source: BaseFace | str | None = None
+
+
+@dataclass(frozen=True)
+class FaceRecipe:
+    name: str
+    base: BaseFace
+    edits: tuple[EditStep, ...] = ()
+    parts: tuple[tuple[str, PartControl], ...] = ()
+    texture: tuple[int, int] | None = None  # (seed, index) of the albedo; default the item's own
+
+
+@dataclass(frozen=True)
+class Textures:
+    enabled: bool = True
+    model: str | None = None  # texture GAN (default texture-gan)
+    upscaler: str | None = None  # default texture-upscaler; "none" keeps the GAN's resolution
+    resolution: int | None = None  # px per UDIM tile; None: the upscaler's (or the GAN's) full size
+    psi: float = 1.0
+
+
+@dataclass(frozen=True)
+class Recipe:
+    file: Path | None
+    model: str | None
+    out: Path
+    faces: tuple[FaceRecipe, ...] = ()
+    seed: int = 0
+    random_count: int = 0
+    random_temperature: float = 1.0
+    random_parts: tuple[tuple[str, PartControl], ...] = ()
+    textures: Textures = Textures()
+    formats: tuple[str, ...] = FORMATS
+    expressions: bool = False
+
+    @property
+    def count(self) -> int:
+        return len(self.faces) + self.random_count
+
+    @property
+    def has_edits(self) -> bool:
+        return any(f.edits for f in self.faces)
+
+
+def _options(node: Located, base: EditOptions) -> EditOptions:
+    node.mapping(optional=OPTION_KEYS)
+    changes = {}
+    if "iterations" in node.value:
+        changes["iterations"] = node.child("iterations").integer(minimum=0)
+    if "lr" in node.value:
+        changes["lr"] = node.child("lr").number(positive=True)
+    if "w_reg" in node.value:
+        changes["w_reg"] = node.child("w_reg").number(minimum=0)
+    if "scope" in node.value:
+        changes["scope"] = node.child("scope").choice(("part", "global"))
+    if "regularize" in node.value:
+        changes["regularize"] = node.child("regularize").boolean()
+    if "solver" in node.value:
+        changes["solver"] = node.child("solver").choice(EditOptions.SOLVERS)
+    return replace(base, **changes)
+
+
+def _name(node: Located) -> str:
+    name = node.string()
+    if not _NAME.match(name) or len(name) > 80:
+        node.fail("use letters, digits, spaces, '.', '_' or '-' (it names output files), at most 80 characters")
+    return name
+
+
+def _handle(node: Located, template) -> Handle:
+    node.mapping(required=("vertex",), optional=("displacement", "target", "symmetric"))
+    v = node.child("vertex")
+    if isinstance(v.value, bool) or not isinstance(v.value, (int, str)):
+        v.fail("expected a vertex index or a landmark name")
+    try:
+        template.vertex(v.value)
+    except FacegenError as e:
+        hint = ""
+        if isinstance(v.value, str):
+            close = [n for n in template.landmarks if v.value.split("_")[0] in n][:6]
+            hint = f" (landmarks like it: {', '.join(close)})" if close else " (see `facegen info` for the landmarks)"
+        v.fail(e.detail + hint)
+    has_d, has_t = "displacement" in node.value, "target" in node.value
+    if has_d == has_t:
+        node.fail("a handle needs exactly one of 'displacement' or 'target'")
+    kind = "displacement" if has_d else "target"
+    vec = node.child(kind).vec3()
+    symmetric = node.child("symmetric").boolean() if "symmetric" in node.value else False
+    return Handle(vertex=v.value, symmetric=symmetric, **{kind: vec})
+
+
+def _base(node: Located, template) -> BaseFace:
+    if not isinstance(node.value, dict):
+        node.fail("expected a mapping: {seed: S}, {obj: FILE} or {dataset: FOLDER, index: I}")
+    kinds = [k for k in ("seed", "obj", "dataset") if k in node.value]
+    if len(kinds) != 1:
+        node.fail("give exactly one of 'seed', 'obj' or 'dataset'")
+    kind = kinds[0]
+    if kind == "seed":
+        node.mapping(required=("seed",), optional=("index",))
+        index = node.child("index").integer(minimum=0) if "index" in node.value else 0
+        return BaseFace("seed", seed=node.child("seed").integer(minimum=0), index=index)
+    if kind == "obj":
+        node.mapping(required=("obj",))
+        p = node.child("obj")
+        verts = _read_base_obj(p, template)
+        return BaseFace("obj", path=p.path(), verts=verts)
+    node.mapping(required=("dataset", "index"))
+    p = node.child("dataset")
+    from .data import load_dataset
+
+    try:
+        ds = load_dataset(p.path())
+    except FacegenError as e:
+        p.fail(str(e))
+    if ds.template_hash != template.hash:
+        p.fail(f"dataset is on template {ds.template_hash}, the model's is {template.hash}")
+    i = node.child("index")
+    index = i.integer(minimum=0)
+    if index >= len(ds):
+        i.fail(f"the dataset has {len(ds)} items")
+    return BaseFace("dataset", index=index, path=p.path(), verts=np.asarray(ds.vertices[index], np.float64))
+
+
+def _read_base_obj(p: Located, template) -> np.ndarray:
+    from .io.obj import read_obj
+
+    try:
+        mesh = read_obj(p.path())
+    except FacegenError as e:
+        p.fail(str(e))
+    if len(mesh.verts) != template.n_verts or mesh.polys.shape != template.polys.shape \
+            or not np.array_equal(mesh.polys, template.polys):
+        p.fail(f"{p.path()}: not on the template's topology ({len(mesh.verts)} vertices and {len(mesh.polys)} "
+               f"polygons; the template has {template.n_verts} and {len(template.polys)} in a fixed order)")
+    if not np.all(np.isfinite(mesh.verts)):
+        p.fail(f"{p.path()}: vertex positions contain NaN or infinity")
+    return mesh.verts
+
+
+
+
+def recipe_model(path) -> str | None:
+    """The recipe's ``model`` (checked), read before the template it needs is known."""
+    doc = read_yaml_located(path, "recipe")
+    return doc.child("model").string() if "model" in doc.value else None
+
+
+def _temperature(node: Located) -> float:
+    return node.number(minimum=0)
+
+
+def _part_controls(node: Located, template, earlier: set[str], allow_from: bool) -> tuple[tuple[str, PartControl], ...]:
+    node.mapping(optional=tuple(template.parts.names))
+    out = []
+    for name in template.parts.names:  # latent order, whatever the file's order
+        if name not in node.value:
+            continue
+        c = node.child(name)
+        c.mapping(optional=("temperature", "resample", "from") if allow_from else ("temperature", "resample"))
+        t = _temperature(c.child("temperature")) if "temperature" in c.value else 1.0
+        resample = c.child("resample").boolean() if "resample" in c.value else False
+        source = None
+        if "from" in c.value:
+            f = c.child("from")
+            if isinstance(f.value, str):
+                if f.value not in earlier:
+                    f.fail(f"no face named '{f.value}' is listed before this one")
+                source = f.value
+            else:
+                source = _base(f, template)
+        if resample and source is not None:
+            c.fail("give 'resample' or 'from', not both")
+        out.append((name, PartControl(t, resample, source)))
+    return tuple(out)
+
+
+def _textures(node: Located) -> Textures:
+    if isinstance(node.value, bool):
+        return Textures(enabled=node.value)
+    node.mapping(optional=("enabled", "model", "upscaler", "resolution", "psi"))
+    kw = {}
+    if "enabled" in node.value:
+        kw["enabled"] = node.child("enabled").boolean()
+    for k in ("model", "upscaler"):
+        if k in node.value:
+            kw[k] = node.child(k).string()
+    if "resolution" in node.value:
+        r = node.child("resolution")
+        res = r.integer(minimum=16)
+        if res & (res - 1):
+            r.fail(f"must be a power of two, got {res}")
+        kw["resolution"] = res
+    if "psi" in node.value:
+        kw["psi"] = node.child("psi").number(minimum=0)
+    return Textures(**kw)
+
+
+def _texture_source(node: Located) -> tuple[int, int]:
+    node.mapping(required=("seed",), optional=("index",))
+    return node.child("seed").integer(minimum=0), node.child("index").integer(minimum=0) if "index" in node.value else 0
+
+
+def parse_recipe(path, template, *, out: str | Path | None = None, seed: int | None = None,
+                 count: int | None = None) -> Recipe:
+    """Read and check a recipe against ``template`` (parts, landmarks, vertices, base meshes).
+
+    ``out``, ``seed`` and ``count`` (random heads) override the file's values.
+    """
+    doc = read_yaml_located(path, "recipe")
+    doc.mapping(required=("version",), optional=TOP_KEYS[1:])
+    version = doc.child("version")
+    if version.integer() != RECIPE_VERSION:
+        version.fail(f"this facegen reads recipe version {RECIPE_VERSION}")
+    model = doc.child("model").string() if "model" in doc.value else None
+    if out is not None:
+        out_path = Path(out)
+    elif "out" in doc.value:
+        out_path = doc.child("out").path()
+    else:
+        out_path = Path(path).parent / "out" / Path(path).stem
+    kw = {}
+    if "seed" in doc.value:
+        kw["seed"] = doc.child("seed").integer(minimum=0)
+    if "formats" in doc.value:
+        f = doc.child("formats")
+        names = tuple(x.choice(FORMATS) for x in f.items())
+        if not names or len(set(names)) != len(names):
+            f.fail("list each of obj, glb at most once, at least one")
+        kw["formats"] = tuple(n for n in FORMATS if n in names)
+    if "expressions" in doc.value:
+        kw["expressions"] = doc.child("expressions").boolean()
+    if "textures" in doc.value:
+        kw["textures"] = _textures(doc.child("textures"))
+    if "random" in doc.value:
+        r = doc.child("random")
+        r.mapping(required=("count",), optional=("temperature", "parts"))
+        kw["random_count"] = r.child("count").integer(minimum=0)
+        if "temperature" in r.value:
+            kw["random_temperature"] = _temperature(r.child("temperature"))
+        if "parts" in r.value:
+            kw["random_parts"] = _part_controls(r.child("parts"), template, set(), allow_from=False)
+    defaults = _options(doc.child("options"), EditOptions()) if "options" in doc.value else EditOptions()
+    faces: list[FaceRecipe] = []
+    seen: set[str] = set()
+    slugs: set[str] = set()
+    items = doc.child("faces").items() if "faces" in doc.value else []
+    for f in items:
+        f.mapping(required=("name", "base"), optional=("edits", "parts", "texture"))
+        name = _name(f.child("name"))
+        if name in seen or slug(name) in slugs:
+            f.child("name").fail(f"two faces are named '{name}' (names become folder names)")
+        if RANDOM_ID.match(slug(name)):
+            f.child("name").fail("names like head_<seed>_<index> are kept for the random heads")
+        base = _base(f.child("base"), template)
+        parts = _part_controls(f.child("parts"), template, seen, allow_from=True) if "parts" in f.value else ()
+        texture = _texture_source(f.child("texture")) if "texture" in f.value else None
+        seen.add(name)
+        slugs.add(slug(name))
+        steps = []
+        for k, e in enumerate(f.child("edits").items() if "edits" in f.value else []):
+            e.mapping(required=("handles",), optional=("name", "options"))
+            ename = _name(e.child("name")) if "name" in e.value else f"edit {k + 1}"
+            opts = _options(e.child("options"), defaults) if "options" in e.value else defaults
+            hs = e.child("handles").items()
+            if not hs:
+                e.child("handles").fail("list at least one handle")
+            handles = tuple(_handle(h, template) for h in hs)
+            _check_distinct(e.child("handles"), handles, template)
+            steps.append(EditStep(ename, handles, opts))
+        faces.append(FaceRecipe(name, base, tuple(steps), parts, texture))
+    if count is not None:
+        kw["random_count"] = int(count)
+    if seed is not None:
+        kw["seed"] = int(seed)
+    recipe = Recipe(Path(path), model, out_path, tuple(faces), **kw)
+    if recipe.count == 0:
+        doc.fail("the recipe makes nothing: list 'faces' or give 'random: {count: N}'")
+    return recipe
+
+
+RANDOM_ID = re.compile(r"^head_\d+_\d+$")
+
+
+def slug(name: str) -> str:
+    """A face name as a file and folder name."""
+    return name.replace(" ", "-")
+
+
+def _check_distinct(node: Located, handles, template) -> None:
+    vs = []
+    for h in handles:
+        v = template.vertex(h.vertex)
+        vs.append(v)
+        if h.symmetric and template.mirror is not None and int(template.mirror[v]) != v:
+            vs.append(int(template.mirror[v]))
+    if len(set(vs)) != len(vs):
+        node.fail("two handles (or a handle and its mirror) pull the same vertex")
+
+
+def _jsonable(x):
+    if isinstance(x, BaseFace):
+        return x.fingerprint()
+    if isinstance(x, (EditOptions, PartControl, EditStep, Handle, Textures)):
+        return {k: _jsonable(v) for k, v in x.__dict__.items()}
+    if isinstance(x, (tuple, list)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def item_spec(recipe: Recipe, index: int) -> dict:
+    """Everything item ``index`` depends on, as plain JSON (hashed for resuming)."""
+    common = {"seed": recipe.seed, "formats": list(recipe.formats), "expressions": recipe.expressions,
+              "textures": _jsonable(recipe.textures)}
+    if index < len(recipe.faces):
+        f = recipe.faces[index]
+        spec = {"name": f.name, "base": f.base.fingerprint(), "parts": _jsonable(f.parts),
+                "texture": list(f.texture) if f.texture else None, "edits": _jsonable(f.edits)}
+        # A part taken from an earlier face depends on that face's spec too.
+        for _, ctl in f.parts:
+            if isinstance(ctl.source, str):
+                k = next(i for i, g in enumerate(recipe.faces) if g.name == ctl.source)
+                spec.setdefault("from_faces", {})[ctl.source] = item_spec(recipe, k)["face"]
+    else:
+        spec = {"random": index - len(recipe.faces), "temperature": recipe.random_temperature,
+                "parts": _jsonable(recipe.random_parts)}
+    return {"index": index, "face": spec, **common}
+
+
+def spec_hash(spec: dict) -> str:
+    return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def item_id(recipe: Recipe, index: int) -> str:
+    if index < len(recipe.faces):
+        return slug(recipe.faces[index].name)
+    return f"head_{recipe.seed}_{index - len(recipe.faces):05d}"
+
+
+def implicit_recipe(*, count: int, seed: int, out, model: str | None = None, temperature: float = 1.0,
+                    textures: Textures = Textures(), formats=FORMATS, expressions: bool = False) -> Recipe:
+    """The recipe `facegen sample --count N --seed S --out DIR` runs."""
+    return Recipe(None, model, Path(out), (), seed, count, temperature, (), textures, tuple(formats), expressions)
