@@ -12,8 +12,9 @@ from synthetic import tiny_trained_model
 
 from facegen.cli import main
 from facegen.data import load_dataset
-from facegen.edit_recipe import parse_recipe
-from facegen.edit_report import run_recipe
+from facegen.batch import run_batch
+from facegen.heads import Models
+from facegen.recipe import parse_recipe
 from facegen.errors import BadInputError, MissingInputError
 from facegen.io.obj import PolyMesh, read_obj, write_obj
 
@@ -97,7 +98,7 @@ def test_a_handle_and_its_mirror_on_the_same_vertex_are_refused(tmp_path, templa
 
 
 def test_missing_recipe_and_missing_base_mesh(tmp_path, template):
-    with pytest.raises(MissingInputError, match="edit recipe not found"):
+    with pytest.raises(MissingInputError, match="recipe not found"):
         parse_recipe(tmp_path / "nope.yaml", template)
     p = _write(tmp_path, GOOD.replace("{seed: 1}", "{obj: heads/missing.obj}"))
     with pytest.raises(BadInputError, match=r"recipe\.yaml:4: key 'faces\[0\]\.base\.obj'.*missing\.obj"):
@@ -116,6 +117,13 @@ def tiny(tmp_path_factory):
     return tiny_trained_model(tmp_path_factory.mktemp("recipe"), epochs=3)
 
 
+def _run(recipe, model, template, **kw):
+    models = Models(model, template, hashes={"shape": "tiny", "template": template.hash})
+    run_batch(recipe, models, progress=False, **kw)
+    out = recipe.out
+    return {json.loads(x)["id"]: json.loads(x) for x in (out / "manifest.jsonl").read_text().splitlines()}
+
+
 def test_running_a_recipe_writes_meshes_pictures_and_a_report(tmp_path, tiny):
     model, template, data = tiny
     top = np.nonzero(template.part_ids == template.parts.index("top"))[0]
@@ -124,6 +132,7 @@ def test_running_a_recipe_writes_meshes_pictures_and_a_report(tmp_path, tiny):
     text = f"""\
     version: 1
     out: result
+    textures: false
     options: {{iterations: 10}}
     faces:
       - name: from seed
@@ -141,38 +150,39 @@ def test_running_a_recipe_writes_meshes_pictures_and_a_report(tmp_path, tiny):
         base: {{dataset: {data}, index: 3}}
     """
     recipe = parse_recipe(_write(tmp_path, text), template)
-    report = run_recipe(recipe, model, template, progress=False)
+    entries = _run(recipe, model, template)
     out = tmp_path / "result"
-    assert json.loads((out / "report.json").read_text()) == json.loads(json.dumps(report))
+    report = json.loads((out / "report.json").read_text())
+    assert report["written"] == 3 and report["edits"]["edits"] == 3
     assert "pull top" in (out / "report.html").read_text()
-    seed_face = report["faces"][0]
-    assert seed_face["encoding_error_mm"] is None and report["faces"][1]["encoding_error_mm"] > 0
-    assert [e["mesh"] for e in seed_face["edits"]] == ["from-seed/01-pull-top.obj", "from-seed/02-pull-again.obj"]
-    assert (out / "from-seed" / "01-pull-top-heat.png").stat().st_size > 0
-    assert report["faces"][2]["edits"] == [] and (out / "from-data" / "00-base.obj").exists()
-    # The second edit starts where the first ended, and the reported metrics match the meshes.
-    m0 = read_obj(out / "from-seed" / "00-base.obj").verts
-    m1 = read_obj(out / "from-seed" / "01-pull-top.obj").verts
-    moved = np.linalg.norm(m1 - m0, axis=1)
+    seed_face = entries["from-seed"]["metrics"]
+    assert seed_face["encoding_error_mm"] is None and entries["from-mesh"]["metrics"]["encoding_error_mm"] > 0
+    assert [e["heat_map"] for e in seed_face["edits"]] == ["from-seed_edit01_heat.png", "from-seed_edit02_heat.png"]
+    assert (out / "from-seed" / "from-seed_edit01_heat.png").stat().st_size > 0
+    assert "edits" not in entries["from-data"]["metrics"] and not (out / "from-data" / "from-data_base.obj").exists()
+    # Two edits in sequence: the asset is the result of both, and the metrics match the meshes.
+    m0 = read_obj(out / "from-seed" / "from-seed_base.obj").verts
+    m2 = read_obj(out / "from-seed" / "from-seed.obj").verts
+    first, second = seed_face["edits"]
+    assert first["parts"] == ["top"] and second["parts"] == ["top"]
+    m1_handle = np.asarray(second["handles"][0]["target_mm"]) - [0, 0, 2]  # where the first edit left the handle
+    assert first["residual_mm"] == pytest.approx(np.linalg.norm(m1_handle - (m0[v] + [0, 0, 4])), abs=1e-3)
+    assert second["residual_mm"] == pytest.approx(np.linalg.norm(m2[v] - second["handles"][0]["target_mm"]), abs=1e-3)
     inside = template.part_ids == template.parts.index("top")
-    first = seed_face["edits"][0]
-    assert first["parts"] == ["top"]
-    assert first["delta_in_mm"] == pytest.approx(moved[inside].mean(), abs=1e-4)
-    assert first["delta_out_mm"] == pytest.approx(moved[~inside].mean(), abs=1e-4)
-    # Residual: distance of the handle to its target after the edit, target = start + displacement.
-    assert first["residual_mm"] == pytest.approx(np.linalg.norm(m1[v] - (m0[v] + [0, 0, 4])), abs=1e-3)
-    second = seed_face["edits"][1]
-    assert second["handles"][0]["target_mm"] == pytest.approx((m1[v] + [0, 0, 2]).tolist(), abs=1e-3)
+    moved = np.linalg.norm(m2 - m0, axis=1)
+    assert moved[inside].mean() > moved[~inside].mean()
 
 
-def test_an_existing_output_is_kept_unless_overwrite(tmp_path, tiny):
+def test_overwrite_redoes_every_item_of_an_earlier_run(tmp_path, tiny):
     model, template, _ = tiny
-    p = _write(tmp_path, "version: 1\nout: result\nfaces:\n  - {name: a, base: {seed: 0}}\n")
-    (tmp_path / "result").mkdir()
-    (tmp_path / "result" / "keep.txt").write_text("mine")
+    p = _write(tmp_path, "version: 1\nout: result\ntextures: false\nfaces:\n  - {name: a, base: {seed: 0}}\n")
     recipe = parse_recipe(p, template)
-    with pytest.raises(Exception, match="already exists"):
-        run_recipe(recipe, model, template, progress=False)
-    assert (tmp_path / "result" / "keep.txt").exists()
-    run_recipe(recipe, model, template, overwrite=True, progress=False, pictures=False)
-    assert not (tmp_path / "result" / "keep.txt").exists() and (tmp_path / "result" / "a" / "00-base.obj").exists()
+    _run(recipe, model, template, pictures=False)
+    obj = tmp_path / "result" / "a" / "a.obj"
+    body = obj.read_bytes()
+    obj.write_bytes(b"broken")
+    with pytest.raises(BadInputError, match="--resume"):
+        _run(recipe, model, template)
+    assert obj.read_bytes() == b"broken"
+    _run(recipe, model, template, overwrite=True, pictures=False)
+    assert obj.read_bytes() == body
