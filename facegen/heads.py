@@ -67,6 +67,11 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
         from .texture.sample import load_texture_gan, load_upscaler
 
         models.gan = load_texture_gan(tex.model)
+        trained_for = (models.gan.model_config.get("template") or {}).get("hash")
+        if trained_for and trained_for != template.hash:
+            raise BadInputError(f"this texture GAN makes atlases for template {trained_for}, the shape model's "
+                                f"template is {template.hash}: train one on albedo maps of this template",
+                                path=models.gan.source / "config.json", key="template")
         models.hashes["texture_gan"] = folder_hash(models.gan.source)
         if tex.upscaler != "none":
             models.upscaler = load_upscaler(tex.upscaler)

@@ -262,3 +262,36 @@ def test_edit_recipe_writes_edited_assets_with_heat_maps(kit_dir, tex, tmp_path)
     e = entry["metrics"]["edits"][0]
     assert e["parts"] == ["nose"] and e["delta_in_mm"] > e["delta_out_mm"] >= 0
     assert "wider nose" in (out / "report.html").read_text()
+
+
+def test_a_texture_model_of_another_template_is_refused(kit_dir, tmp_path):
+    import json as _json
+
+    gan = save_tiny_gan(tmp_path / "gan")
+    cfg = _json.loads((gan / "config.json").read_text())
+    cfg["template"] = {"name": "studio", "hash": "0123456789abcdef"}
+    (gan / "config.json").write_text(_json.dumps(cfg))
+    up = save_tiny_upscaler(tmp_path / "up")
+    recipe = write_recipe(tmp_path, (gan, up), CROWD)
+    r = run("sample", recipe, "--out", tmp_path / "out", "--src", kit_dir)
+    assert r.exit_code == 2 and "0123456789abcdef" in r.output and "config.json" in r.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_expression_morph_targets_in_the_glb(kit_dir, tex, tmp_path):
+    from facegen.assets.gltf_validator import problems, validate_glb
+
+    recipe = write_recipe(tmp_path, tex, CROWD + "expressions: true\nformats: [glb]\n")
+    out = tmp_path / "out"
+    r = run("sample", recipe, "--out", out, "--count", 1, "--no-pictures", "--src", kit_dir)
+    assert r.exit_code == 0, r.output
+    glb = out / "head_4_00000" / "head_4_00000.glb"
+    assert sorted(p.name for p in glb.parent.iterdir()) == ["head_4_00000.glb", "head_4_00000_albedo.png"]
+    assert problems(validate_glb(glb)) == []
+    import struct
+
+    data = glb.read_bytes()
+    (length,) = struct.unpack_from("<I", data, 12)  # the JSON chunk follows the 12-byte GLB header
+    mesh = json.loads(data[20:20 + length])["meshes"][0]
+    names = mesh["extras"]["targetNames"]
+    assert len(names) == 53 and "jawOpen" in names and len(mesh["primitives"][0]["targets"]) == 53
