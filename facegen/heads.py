@@ -189,7 +189,8 @@ def albedo_srgb8(models: Models, recipe: Recipe, index: int) -> np.ndarray:
     from .texture.sample import sample_encoded
 
     seed, k = texture_source(recipe, index)
-    enc = sample_encoded(models.gan, 1, seed, start=k, psi=recipe.textures.psi, upscaler=models.upscaler, batch=1)[0]
+    enc = sample_encoded(models.gan, 1, seed, start=k, psi=recipe.textures.psi, upscaler=models.upscaler, batch=1,
+                         template=models.template)[0]
     img = np.round(enc * 255.0).astype(np.uint8)
     res = recipe.textures.resolution
     if res is not None and res != img.shape[0]:

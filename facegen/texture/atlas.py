@@ -257,9 +257,13 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     y0 = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, h - 2)
     fx = np.clip(xy[:, 0] - x0, 0.0, 1.0)[:, None]
     fy = np.clip(xy[:, 1] - y0, 0.0, 1.0)[:, None]
-    img = np.asarray(image, dtype=np.float64)
-    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
-    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    img = np.asarray(image)  # gather first, then widen: converting a whole 2k atlas costs more than the lookup
+
+    def at(y, x):
+        return img[y, x].astype(np.float64)
+
+    top = at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx
+    bottom = at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx
     return top * (1 - fy) + bottom * fy
 
 
@@ -352,3 +356,99 @@ def preview_colors(n_verts: int, tris: np.ndarray, corner_uvs: np.ndarray, image
     out = np.zeros((n_verts, samples.shape[1]))
     np.add.at(out, tris.ravel(), samples)
     return out / np.maximum(np.bincount(tris.ravel(), minlength=n_verts), 1)[:, None]
+
+
+_SEAM_TEXELS: OrderedDict = OrderedDict()
+
+
+def _seam_texels(template, tile_px: int):
+    """Seam points of ``seam_pairs`` sampled about every half texel at this size:
+    (uv_a, uv_b, flat texel index of each side), cached per (template, size)."""
+    key = (template.hash, int(tile_px))
+    if key not in _SEAM_TEXELS:
+        uv_a, uv_b = seam_pairs(template, samples_per_edge=1)
+        span = max(np.abs(uv_a - uv_b).max(), 1e-9)  # only to size the sampling
+        edge_px = np.abs(np.diff(uv_to_pixel(np.stack(seam_pairs(template, 2)[0][:2]), tile_px), axis=0)).max()
+        n = int(np.clip(np.ceil(4 * max(edge_px, 1.0)), 4, 64)) if span else 4
+        uv_a, uv_b = seam_pairs(template, samples_per_edge=n)
+        w = 2 * tile_px
+        idx = []
+        for uv in (uv_a, uv_b):
+            xy = np.floor(uv_to_pixel(uv, tile_px)).astype(np.int64)
+            idx.append(np.clip(xy[:, 1], 0, tile_px - 1) * w + np.clip(xy[:, 0], 0, w - 1))
+        _SEAM_TEXELS[key] = (uv_a, uv_b, idx[0], idx[1])
+        while len(_SEAM_TEXELS) > 4:
+            _SEAM_TEXELS.popitem(last=False)
+    return _SEAM_TEXELS[key]
+
+
+_SEAM_KERNELS: OrderedDict = OrderedDict()
+
+
+def _seam_kernel(template, tile_px: int, sigma: float):
+    """Gaussian weights from the seam texels to every texel within 2.5 sigma of one:
+    (band flat indices (B,), K (B, S) CSR, seam texels' rows in the band (S,), and for each
+    seam point of each side its seam-texel column (ja, jb)). Cached per (template, size, sigma)."""
+    from scipy import sparse
+    from scipy.spatial import cKDTree
+
+    key = (template.hash, int(tile_px), round(float(sigma), 4))
+    if key in _SEAM_KERNELS:
+        return _SEAM_KERNELS[key]
+    w = 2 * tile_px
+    _, _, ia, ib = _seam_texels(template, tile_px)
+    seams, inverse = np.unique(np.concatenate([ia, ib]), return_inverse=True)
+    ja, jb = inverse[: len(ia)], inverse[len(ia):]
+    r = 2.5 * sigma
+    seam_rc = np.stack(np.divmod(seams, w), 1).astype(np.float64)
+    mask = np.zeros((tile_px, w), bool)
+    mask.flat[seams] = True
+    disk = np.hypot(*np.mgrid[-int(r):int(r) + 1, -int(r):int(r) + 1]) <= r
+    band = np.flatnonzero(ndimage.binary_dilation(mask, structure=disk))
+    band_rc = np.stack(np.divmod(band, w), 1).astype(np.float64)
+    dist = cKDTree(band_rc).sparse_distance_matrix(cKDTree(seam_rc), r, output_type="coo_matrix")
+    weights = np.exp(-0.5 * (dist.data / sigma) ** 2)
+    # Distance 0 (a seam texel to itself) is not stored by the sparse distance matrix: add it.
+    rows = np.concatenate([dist.row, np.searchsorted(band, seams)])
+    cols = np.concatenate([dist.col, np.arange(len(seams))])
+    vals = np.concatenate([weights, np.ones(len(seams))])
+    K = sparse.csr_matrix((vals.astype(np.float32), (rows, cols)), shape=(len(band), len(seams)))
+    out = (band, K, np.searchsorted(band, seams), ja, jb)
+    _SEAM_KERNELS[key] = out
+    while len(_SEAM_KERNELS) > 8:
+        _SEAM_KERNELS.popitem(last=False)
+    return out
+
+
+def blend_seams(image: np.ndarray, template, sigma_px: float | None = None, passes: int = 3) -> np.ndarray:
+    """Make an atlas's colour continuous across UV seams, where one surface edge appears in two
+    places of the atlas: at every seam point both sides are pulled to their mean, and the
+    correction fades out into each island over about 2 sigma (default tile_px / 256 texels).
+    Each further pass fixes what the last one left, with half its sigma.
+
+    A network (the texture GAN, the upscaler) sees each island on its own and does not know
+    which island edges meet on the surface; procedural maps are continuous by construction and
+    barely change. The correction is a normalized Gaussian convolution of the seam points'
+    corrections, evaluated only on the texels near a seam (sparse, cached per size).
+    image (H, 2H, C) float -> same shape, float32.
+    """
+    h, w = image.shape[:2]
+    sigma = float(sigma_px) if sigma_px else max(1.0, h / 256)
+    uv_a, uv_b, _, _ = _seam_texels(template, h)
+    img = np.array(image, np.float32)
+    flat = img.reshape(h * w, -1)
+    for k in range(passes):
+        band, K, seam_rows, ja, jb = _seam_kernel(template, h, max(0.7, sigma / 2 ** k))
+        ca, cb = sample_bilinear(img, uv_a), sample_bilinear(img, uv_b)
+        mid = 0.5 * (ca + cb)
+        n = K.shape[1]
+        corr = np.zeros((n, flat.shape[1]), np.float64)
+        weight = np.zeros(n, np.float64)
+        for j, side in ((ja, ca), (jb, cb)):
+            np.add.at(corr, j, mid - side)
+            np.add.at(weight, j, 1.0)
+        c_band, w_band = K @ corr, K @ weight
+        at_seam = np.percentile(w_band[seam_rows], 10)
+        fade = np.clip(w_band / max(at_seam, 1e-12), 0.0, 1.0)
+        flat[band] += (c_band / np.maximum(w_band, 1e-12)[:, None] * fade[:, None]).astype(np.float32)
+    return img

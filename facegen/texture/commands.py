@@ -236,7 +236,7 @@ def register(root: click.Group) -> None:
         from ..errors import BadInputError, MissingInputError
         from ..template import load_template
         from .albedo import from_srgb8, load_albedo_set
-        from .evaluate import texture_report
+        from .evaluate import seam_report, texture_report, upscaled_samples
         from .sample import DEFAULT_UPSCALER, load_texture_gan, load_upscaler, resolve_model, sample_albedo
 
         template = load_template(src)
@@ -257,13 +257,15 @@ def register(root: click.Group) -> None:
         if len(held) < 2:
             raise BadInputError("needs at least 2 held-out maps", path=heldout)
         gen = sample_albedo(G, count, seed)
-        gen_full, held_full = None, None
+        gen_full, gen_raw, held_full = None, None, None
         if up is not None:
-            gen_full = sample_albedo(G, min(count, 16), seed, upscaler=up)
+            gen_full, gen_raw = upscaled_samples(G, up, template, min(count, 16), seed)
             held_full = [held_set.image(i, linear=False).astype(np.float32) / 255.0
                          for i in range(min(upscaler_maps, len(held_set)))]
         r = texture_report(template, gen, train, held, generated_full=gen_full, upscaler=up,
                            heldout_full_srgb=held_full, seed=seed)
+        if gen_raw is not None:
+            r["seams_raw"] = seam_report(template, gen_raw)
         f, c = r["fid_features"], r["fid_region_lab"]
         click.echo(f"Frechet (features)    generated {f['generated_vs_heldout']:.2f}   floor {f['floor_train_vs_heldout']:.2f}")
         click.echo(f"Frechet (region Lab)  generated {c['generated_vs_heldout']:.2f}   floor {c['floor_train_vs_heldout']:.2f}")
@@ -276,6 +278,8 @@ def register(root: click.Group) -> None:
         s = r["seams"]
         click.echo(f"seams                 jump {s['seam_jump']:.2f} vs neighbours {s['neighbour_jump']:.2f} "
                    f"(ratio {s['ratio']:.2f}, want <= 1.5)")
+        if "seams_raw" in r:
+            click.echo(f"seams before blending ratio {r['seams_raw']['ratio']:.2f} (the networks' own output)")
         if "upscaler" in r:
             u = r["upscaler"]
             click.echo(f"upscaler              PSNR {u['psnr_model_db']:.2f} dB vs bicubic {u['psnr_bicubic_db']:.2f} dB "
@@ -309,8 +313,11 @@ def register(root: click.Group) -> None:
     @click.option("--exr", is_flag=True, help="Also write linear half-float EXR files.")
     @click.option("--psi", type=click.FloatRange(0, 1), default=1.0, show_default=True,
                   help="Truncation: below 1 gives more average maps.")
+    @click.option("--no-seam-blend", is_flag=True,
+                  help="Keep the networks' output as is (default: colour made continuous across UV seams).")
+    @click.option("--src", type=click.Path(), help=SRC_HELP)
     @user_errors
-    def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr, psi):
+    def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr, psi, no_seam_blend, src):
         """Write N albedo atlases (8-bit sRGB PNG, optionally EXR) and samples.json.
 
         \b
@@ -323,5 +330,16 @@ def register(root: click.Group) -> None:
 
         G = load_texture_gan(model_name)
         up = None if no_upscaler else load_upscaler(upscaler_name)
-        files = write_texture_samples(G, count, seed, out, upscaler=up, exr=exr, psi=psi)
+        template = None
+        if not no_seam_blend:
+            from ..errors import BadInputError
+            from ..template import load_template
+
+            template = load_template(src)
+            trained_for = (G.model_config.get("template") or {}).get("hash")
+            if trained_for and trained_for != template.hash:
+                raise BadInputError(f"this GAN makes atlases for template {trained_for}, not the ICT template "
+                                    f"{template.hash}: pass --no-seam-blend", path=G.source / "config.json",
+                                    key="template")
+        files = write_texture_samples(G, count, seed, out, upscaler=up, exr=exr, psi=psi, template=template)
         click.echo(f"wrote {count} atlases ({len(files)} files) to {out}")

@@ -273,6 +273,18 @@ def seam_report(template, images: np.ndarray) -> dict:
             "seam_points": int(len(uv_a)), "maps": int(len(images))}
 
 
+def upscaled_samples(G, up, template, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(as shipped, network output): ``count`` upscaled maps, linear RGB, with and without the
+    seam blending that sampling applies last (atlas.blend_seams)."""
+    from .atlas import blend_seams
+    from .sample import sample_encoded
+    from .skin import srgb_to_linear
+
+    raw = sample_encoded(G, count, seed, upscaler=up)
+    blended = np.stack([np.clip(blend_seams(x, template), 0.0, 1.0) for x in raw])
+    return srgb_to_linear(blended).astype(np.float32), srgb_to_linear(raw).astype(np.float32)
+
+
 # --------------------------------------------------------------------------------------------
 # The report
 

@@ -82,8 +82,13 @@ def _srgb_decode(x: np.ndarray) -> np.ndarray:
 
 @torch.no_grad()
 def sample_encoded(model: Generator, count: int, seed: int, *, start: int = 0, psi: float = 1.0,
-                   upscaler: Upscaler | None = None, batch: int = BATCH, tile: int = 256) -> np.ndarray:
-    """Items start .. start+count-1 of ``seed`` as sRGB-encoded float32 (count, H, W, 3) in [0, 1]."""
+                   upscaler: Upscaler | None = None, batch: int = BATCH, tile: int = 256,
+                   template=None) -> np.ndarray:
+    """Items start .. start+count-1 of ``seed`` as sRGB-encoded float32 (count, H, W, 3) in [0, 1].
+
+    With ``template``, colour is made continuous across its UV seams (atlas.blend_seams), the
+    last step after upscaling.
+    """
     if count < 0:
         raise BadInputError(f"expected a non-negative count, got {count}", key="count")
     out = []
@@ -93,7 +98,12 @@ def sample_encoded(model: Generator, count: int, seed: int, *, start: int = 0, p
         x = ((model(z, psi=psi, noise=noise) + 1) * 0.5).clamp(0, 1)
         if upscaler is not None:
             x = upscale_tiled(upscaler, x, tile=tile).clamp(0, 1)
-        out.append(x.permute(0, 2, 3, 1).contiguous().numpy())
+        x = x.permute(0, 2, 3, 1).contiguous().numpy()
+        if template is not None:
+            from .atlas import blend_seams
+
+            x = np.stack([np.clip(blend_seams(im, template), 0.0, 1.0) for im in x])
+        out.append(x)
     if not out:
         h, w = model.cfg.height, model.cfg.width
         s = upscaler.cfg.scale if upscaler is not None else 1
@@ -102,13 +112,14 @@ def sample_encoded(model: Generator, count: int, seed: int, *, start: int = 0, p
 
 
 def sample_albedo(model: Generator, count: int, seed: int, *, start: int = 0, psi: float = 1.0,
-                  upscaler: Upscaler | None = None, batch: int = BATCH) -> np.ndarray:
+                  upscaler: Upscaler | None = None, batch: int = BATCH, template=None) -> np.ndarray:
     """Items start .. start+count-1 of ``seed``: (count, H, W, 3) float32 linear RGB in [0, 1].
 
     H, W are the GAN's size (128 x 256 by default) times the upscaler's scale when one is
     given. ``psi`` < 1 applies the truncation trick (more average maps).
     """
-    return _srgb_decode(sample_encoded(model, count, seed, start=start, psi=psi, upscaler=upscaler, batch=batch))
+    return _srgb_decode(sample_encoded(model, count, seed, start=start, psi=psi, upscaler=upscaler, batch=batch,
+                                       template=template))
 
 
 def item_file(seed: int, index: int, ext: str = ".png") -> str:
@@ -117,7 +128,7 @@ def item_file(seed: int, index: int, ext: str = ".png") -> str:
 
 def write_texture_samples(model: Generator, count: int, seed: int, out: str | os.PathLike, *,
                           upscaler: Upscaler | None = None, exr: bool = False, psi: float = 1.0,
-                          progress: bool = True) -> list[Path]:
+                          progress: bool = True, template=None) -> list[Path]:
     """Write ``out/albedo_<seed>_<i>.png`` (8-bit sRGB) [+ ``.exr``, linear half float] and ``samples.json``.
 
     Every file is written to a temporary name and renamed; ``samples.json`` comes last and lists
@@ -130,7 +141,7 @@ def write_texture_samples(model: Generator, count: int, seed: int, out: str | os
     bar = tqdm(total=count, desc="albedo samples", unit="map", disable=not progress)
     for b0 in range(0, count, BATCH):
         n = min(BATCH, count - b0)
-        enc = sample_encoded(model, n, seed, start=b0, psi=psi, upscaler=upscaler)
+        enc = sample_encoded(model, n, seed, start=b0, psi=psi, upscaler=upscaler, template=template)
         for k in range(n):
             i = b0 + k
             png = out / item_file(seed, i)
@@ -146,7 +157,7 @@ def write_texture_samples(model: Generator, count: int, seed: int, out: str | os
         "format": "facegen-albedo-samples",
         "model": str(getattr(model, "source", "")),
         "upscaler": str(getattr(upscaler, "source", "")) if upscaler is not None else None,
-        "seed": int(seed), "count": int(count), "psi": psi,
+        "seed": int(seed), "count": int(count), "psi": psi, "seams_blended": template is not None,
         "width": int(model.cfg.width * (upscaler.cfg.scale if upscaler is not None else 1)),
         "height": int(model.cfg.height * (upscaler.cfg.scale if upscaler is not None else 1)),
         "encoding": {"png": "8-bit sRGB", "exr": "linear half float" if exr else None},
