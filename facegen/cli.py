@@ -412,7 +412,13 @@ def edit_cmd(recipe, out, model_name, shard, resume, overwrite, jobs, backend, n
 def validate(recipe, model_name, src):
     """Check a recipe without generating: schema, parts, landmarks, base meshes, models.
 
-    Exit 0 when it is good, 2 with the file, line and key of the first problem.
+    Exit 0 when it is good, 2 with the file, line and key of the first problem,
+    3 when a model, mesh or the kit is missing. Writes nothing.
+
+    \b
+    Examples:
+      facegen validate recipes/crowd.yaml
+      facegen validate studio/recipe.yaml --model models/studio-shape
     """
     from .heads import check_resolution, Models
     from .model import model_template, resolve_model
@@ -442,6 +448,10 @@ def report(out):
 
     For runs whose shards ran on different machines and were copied into one folder.
     Exit 1 when items are missing.
+
+    \b
+    Examples:
+      facegen report out/crowd
     """
     from pathlib import Path
 

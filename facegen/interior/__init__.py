@@ -1,0 +1,7 @@
+"""Complete heads: the ICT-FaceKit's interior (mouth and eye sockets, gums and tongue, teeth,
+eyeballs, lacrimal fluid, eye blend and occlusion, eyelashes) fitted to any skin of the
+template's topology, with procedural maps for its materials (docs/interior.md)."""
+
+from .fit import Component, Head, InteriorModel, complete_head, fit_identity, kit_head, load_interior_model
+
+__all__ = ["Component", "Head", "InteriorModel", "complete_head", "fit_identity", "kit_head", "load_interior_model"]

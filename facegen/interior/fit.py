@@ -1,0 +1,624 @@
+"""Complete heads: the ICT-FaceKit's interior (sockets, gums and tongue, teeth, eyeballs, eye
+layers, eyelashes) placed on any skin of the template's topology.
+
+Method (docs/interior.md):
+
+1. ``fit_identity``: ridge least squares of the skin's 11,248 vertices on the kit's 100
+   identity modes, ``w = argmin |A w - (skin - neutral)|^2 + ridge |w|^2``, solved with one SVD
+   of the 33,744 x 100 skin basis made when the model is built.
+2. ``complete_head``: the interior from ``w`` through the kit's linear model. Deformable pieces
+   (mouth and eye sockets, gums and tongue, lacrimal fluid, eye blend, eye occlusion,
+   eyelashes) take the linear model's positions plus the fit's skin residual carried over from
+   the nearby seam vertices (a Gaussian-weighted average, so they follow the given lips and
+   eyelids rather than the model's). Interior vertices that sit exactly on a skin vertex in the
+   kit (lash roots, lacrimal and occlusion rims: 365 of them) take that skin vertex's position.
+   The 158 socket polygons that touch the skin reference the skin's own vertices, so the seam
+   is shared vertices: zero gap by construction.
+3. Rigid pieces (each eyeball = sclera + iris, the upper and the lower teeth) keep the kit's
+   neutral shape: a rotation and a translation (Kabsch, no scale or shear) fitted to their
+   linear-model positions. Their cross-covariance is linear in ``w``, so the fit costs 100 x 9
+   multiply-adds per piece, not a pass over the vertices.
+
+Everything is millimetres, template axes (+y up, +z forward, +x the subject's left).
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .. import kit
+from ..errors import BadInputError, MissingInputError
+from ..io.obj import read_obj_vertices
+
+KIT_VERTS = 26719
+KIT_POLYS = 26384
+INTERIOR_VERTS = KIT_VERTS - kit.SKIN_VERTS  # 15,471
+# Ridge weight (mm^2) of fit_identity. Measured on 200 decoded faces (docs/interior.md): the error
+# of predicting the held-out rings around the lips and eyelids from a fit on the rest of the skin
+# is flat up to 10 (0.571 -> 0.574 mm) and grows beyond (0.618 at 100, 0.873 at 1000); 1.0 keeps
+# the fit practically unregularized on skins the model can express while bounding w on odd ones.
+RIDGE = 1.0
+# An interior vertex within this distance of a skin vertex in the kit's neutral is that skin
+# vertex (measured: 365 interior vertices lie under 1e-4 mm, none between 1e-3 and 1e-2 mm).
+TWIN_MM = 1e-3
+# Residual carry-over: Gaussian weights exp(-(d / sigma)^2) from the seam and twin skin vertices,
+# cut at 3 sigma; per-component sigma (mm) below, None = the linear model only.
+CUTOFF_SIGMAS = 3.0
+
+
+@dataclass(frozen=True)
+class _Spec:
+    name: str
+    verts: tuple[int, int]  # own vertices, inclusive (the kit's README table)
+    polys: tuple[int, int]  # polygons, inclusive
+    material: str
+    rigid: bool = False
+    sigma_mm: float | None = None  # residual carry-over radius; None: no carry-over
+
+
+# The kit's sub-meshes (README "Face Model Topology"), as facegen's components.
+SPECS: tuple[_Spec, ...] = (
+    _Spec("skin", (0, 11247), (0, 11143), "skin"),
+    _Spec("mouth_socket", (11248, 13293), (11144, 13225), "sockets", sigma_mm=4.0),
+    _Spec("eye_socket_left", (13294, 13677), (13226, 13629), "sockets", sigma_mm=4.0),
+    _Spec("eye_socket_right", (13678, 14061), (13630, 14033), "sockets", sigma_mm=4.0),
+    _Spec("gums_tongue", (14062, 17038), (14034, 17005), "teeth_gums"),
+    _Spec("teeth_upper", (17039, 19246), (17006, 19249), "teeth_gums", rigid=True),
+    _Spec("teeth_lower", (19247, 21450), (19250, 21495), "teeth_gums", rigid=True),
+    _Spec("eyeball_left", (21451, 23020), (21496, 23093), "eyes", rigid=True),
+    _Spec("eyeball_right", (23021, 24590), (23094, 24691), "eyes", rigid=True),
+    _Spec("lacrimal_fluid_left", (24591, 24794), (24692, 24854), "lacrimal_fluid", sigma_mm=6.0),
+    _Spec("lacrimal_fluid_right", (24795, 24998), (24855, 25017), "lacrimal_fluid", sigma_mm=6.0),
+    _Spec("eye_blend_left", (24999, 25022), (25018, 25032), "eye_blend", sigma_mm=6.0),
+    _Spec("eye_blend_right", (25023, 25046), (25033, 25047), "eye_blend", sigma_mm=6.0),
+    _Spec("eye_occlusion_left", (25047, 25198), (25048, 25175), "eye_occlusion", sigma_mm=6.0),
+    _Spec("eye_occlusion_right", (25199, 25350), (25176, 25303), "eye_occlusion", sigma_mm=6.0),
+    _Spec("eyelashes_left", (25351, 26034), (25304, 25843), "eyelashes", sigma_mm=6.0),
+    _Spec("eyelashes_right", (26035, 26718), (25844, 26383), "eyelashes", sigma_mm=6.0),
+)
+# Sclera / iris split of each eyeball (polygons, inclusive): the iris takes the right half of the
+# eyes image, the sclera the left (both use the kit's tile 1001).
+IRIS_POLYS = {"eyeball_left": (22296, 23093), "eyeball_right": (23894, 24691)}
+TEETH_SPLIT_POLY = 17006  # gums and tongue (tile 1003) before, teeth (tile 1004) from here
+
+
+def material_uv(material: str, uv: np.ndarray, iris: np.ndarray | None = None) -> np.ndarray:
+    """Kit UDIM coordinates (N, 2) -> the material image's coordinates (origin bottom-left).
+
+    skin: (u / 2, v) (the albedo atlas, tiles 1001 | 1002); sockets: tile 1002, (u - 1, v);
+    teeth_gums: tiles 1003 | 1004 side by side, ((u - 2) / 2, v); eyes: sclera (tile 1001) in the
+    left half, iris (the same tile, ``iris`` True) in the right, (u / 2 [+ 0.5], v);
+    eye_occlusion, eyelashes, eye_blend, lacrimal_fluid: their own tile, (u - floor(u), v).
+    """
+    uv = np.asarray(uv, dtype=np.float64)
+    u, v = uv[:, 0], uv[:, 1]
+    if material == "skin":
+        u2 = u * 0.5
+    elif material == "sockets":
+        u2 = u - 1.0
+    elif material == "teeth_gums":
+        u2 = (u - 2.0) * 0.5
+    elif material == "eyes":
+        u2 = u * 0.5 + (0.0 if iris is None else np.where(iris, 0.5, 0.0))
+    else:
+        u2 = u - np.floor(np.min(u))
+    return np.stack([u2, v], 1)
+
+
+@dataclass(frozen=True, eq=False)
+class Component:
+    """One piece of a complete head.
+
+    name:         'skin', 'mouth_socket', 'eyeball_left', ... (SPECS order)
+    material:     its material's name (one material per component)
+    poly_index:   (F,) int64 the kit's polygon indices
+    polys:        (F, 4) int64 vertex indices into the head's 26,719 vertices, -1 pads triangles
+    uvs:          (U, 2) float64 coordinates in the material's image, origin bottom-left
+    poly_uvs:     (F, 4) int64 indices into ``uvs``, -1 pads
+    vertex_range: (first, last) inclusive: the component's own vertices (sockets also use skin
+                  vertices along the seam)
+    rigid:        True for the eyeballs and the two sets of teeth
+    """
+
+    name: str
+    material: str
+    poly_index: np.ndarray
+    polys: np.ndarray
+    uvs: np.ndarray
+    poly_uvs: np.ndarray
+    vertex_range: tuple[int, int]
+    rigid: bool
+
+
+@dataclass(frozen=True, eq=False)
+class _Rigid:
+    name: str
+    index: np.ndarray  # (n,) vertex indices
+    centred: np.ndarray  # (n, 3) neutral minus its centroid
+    centroid: np.ndarray  # (3,)
+    h0: np.ndarray  # (3, 3) sum centred^T centred
+    hk: np.ndarray  # (100, 3, 3) sum centred^T mode_k
+    dbar: np.ndarray  # (100, 3) mean of mode_k
+
+
+@dataclass(frozen=True, eq=False)
+class InteriorModel:
+    """Everything complete_head needs, built once per kit folder (:func:`load_interior_model`).
+
+    neutral:      (26719, 3) float64 the kit's neutral, mm
+    components:   the 17 components (SPECS order), skin first
+    ridge:        fit_identity's ridge weight, mm^2
+    seam_polys:   (158,) kit polygons outside the skin that use skin vertices
+    seam_verts:   (158,) the skin vertices they use
+    twins:        (365,) interior vertices that coincide with a skin vertex in the kit
+    twin_skin:    (365,) that skin vertex
+    eye_centres:  {'left'|'right': (3,)} eyeball rotation centres (sphere fit), neutral, mm
+    eye_axes:     {'left'|'right': (3,)} unit gaze axes (centre -> iris centre), neutral
+    """
+
+    folder: Path
+    neutral: np.ndarray
+    components: tuple[Component, ...]
+    ridge: float
+    seam_polys: np.ndarray
+    seam_verts: np.ndarray
+    twins: np.ndarray
+    twin_skin: np.ndarray
+    eye_centres: dict
+    eye_axes: dict
+    # the fit: SVD of the skin basis (33744, 100) = U diag(s) Vt
+    basis_u: np.ndarray = field(repr=False)
+    basis_s: np.ndarray = field(repr=False)
+    basis_vt: np.ndarray = field(repr=False)
+    # deformable interior vertices: linear modes and residual carry-over
+    def_index: np.ndarray = field(repr=False)
+    def_modes: np.ndarray = field(repr=False)  # (100, n_def * 3)
+    transfer: sp.csr_matrix = field(repr=False)  # (n_def, 11248)
+    rigid: tuple[_Rigid, ...] = field(repr=False)
+
+    def component(self, name: str) -> Component:
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise BadInputError(f"unknown component '{name}', expected one of {[c.name for c in self.components]}")
+
+    @property
+    def materials(self) -> tuple[str, ...]:
+        """Material names in first-use order."""
+        return tuple(dict.fromkeys(c.material for c in self.components))
+
+
+@dataclass(frozen=True, eq=False)
+class Head:
+    """A complete head.
+
+    verts:            (26719, 3) float64 mm; rows 0-11247 are the given skin, unchanged
+    components:       the model's components (name, polygons, UVs, material)
+    weights:          (100,) the fitted identity weights
+    skin_residual_mm: mean distance between the given skin and its fit, mm
+    skin_residual_max_mm: the largest such distance
+    rigid:            {component name: (R (3, 3), t (3,))}, head = neutral @ R.T + t for
+                      the eyeballs and the teeth
+    """
+
+    verts: np.ndarray
+    components: tuple[Component, ...]
+    weights: np.ndarray
+    skin_residual_mm: float
+    skin_residual_max_mm: float
+    rigid: dict
+
+    def component(self, name: str) -> Component:
+        for c in self.components:
+            if c.name == name:
+                return c
+        raise BadInputError(f"unknown component '{name}'")
+
+    def morph_targets(self, deltas) -> list[tuple[str, np.ndarray]]:
+        """The kit-frame full-head deltas (facegen.assets.expressions.head_expression_deltas)
+        on this head: each rigid piece's delta is turned by its rotation, so an expression moves
+        the head's own teeth and eyeballs rigidly; deformable vertices keep the kit's delta.
+
+        deltas: [(name, (26719, 3) mm)] -> [(name, (26719, 3) float32 mm)].
+        """
+        out = []
+        for name, d in deltas:
+            d = np.asarray(d, dtype=np.float32)
+            if d.shape != (KIT_VERTS, 3):
+                raise BadInputError(f"has shape {d.shape}, expected {(KIT_VERTS, 3)}", key=f"deltas '{name}'")
+            turned = None
+            for comp in self.components:
+                if not comp.rigid:
+                    continue
+                a, b = comp.vertex_range
+                block = d[a : b + 1]
+                if not block.any():
+                    continue
+                if turned is None:
+                    turned = d.copy()
+                r = self.rigid[comp.name][0].astype(np.float32)
+                turned[a : b + 1] = block @ r.T
+            out.append((name, d if turned is None else turned))
+        return out
+
+
+# --------------------------------------------------------------------------- building
+
+
+def load_interior_model(src: str | os.PathLike | None = None) -> InteriorModel:
+    """The interior model of the kit found as facegen.kit.find_kit(src) finds it (cached)."""
+    return _interior_model(kit.find_kit(src))
+
+
+@functools.lru_cache(maxsize=2)
+def _interior_model(folder: Path) -> InteriorModel:
+    mesh = kit.read_neutral(folder)
+    neutral = np.asarray(mesh.verts, dtype=np.float64)
+    if len(neutral) != KIT_VERTS or len(mesh.polys) != KIT_POLYS or mesh.uvs is None:
+        raise BadInputError(
+            f"the kit's neutral has {len(neutral)} vertices and {len(mesh.polys)} polygons"
+            f"{'' if mesh.uvs is not None else ' and no UVs'}; complete heads need the full ICT-FaceKit "
+            f"({KIT_VERTS} and {KIT_POLYS})",
+            path=folder / "generic_neutral_mesh.obj",
+        )
+    polys, poly_uvs, uvs = mesh.polys, mesh.poly_uvs, mesh.uvs
+
+    # Identity modes over all vertices (mm), read once.
+    modes = np.empty((kit.N_IDENTITIES, KIT_VERTS, 3))
+    for i in range(kit.N_IDENTITIES):
+        path = folder / f"identity{i:03d}.obj"
+        if not path.is_file():
+            raise MissingInputError("identity shape missing from the kit", path=path)
+        modes[i] = read_obj_vertices(path, KIT_VERTS) * kit.CM_TO_MM - neutral
+
+    components = _components(polys, poly_uvs, uvs, folder)
+    skin_n = kit.SKIN_VERTS
+
+    # Seam: polygons outside the skin that use skin vertices.
+    outside = np.arange(kit.SKIN_POLYS, KIT_POLYS)
+    touches = ((polys[outside] >= 0) & (polys[outside] < skin_n)).any(1)
+    seam_polys = outside[touches]
+    sp_ = polys[seam_polys]
+    seam_verts = np.unique(sp_[(sp_ >= 0) & (sp_ < skin_n)])
+
+    # Twins: interior vertices on top of a skin vertex.
+    skin_tree = cKDTree(neutral[:skin_n])
+    dist, nearest = skin_tree.query(neutral[skin_n:])
+    twins = np.nonzero(dist < TWIN_MM)[0] + skin_n
+    in_rigid = np.zeros(KIT_VERTS, bool)
+    for spec in SPECS:
+        if spec.rigid:
+            in_rigid[spec.verts[0] : spec.verts[1] + 1] = True
+    twins = twins[~in_rigid[twins]]  # a rigid piece keeps its shape (none of the kit's are twins)
+    twin_skin = nearest[twins - skin_n].astype(np.int64)
+
+    # Skin basis SVD.
+    a = modes[:, :skin_n].reshape(kit.N_IDENTITIES, -1).T  # (33744, 100)
+    u, s, vt = np.linalg.svd(a, full_matrices=False)
+
+    # Deformable interior vertices, their modes, the residual carry-over.
+    def_rows, sigmas = [], []
+    for spec in SPECS:
+        if spec.name == "skin" or spec.rigid:
+            continue
+        idx = np.arange(spec.verts[0], spec.verts[1] + 1)
+        def_rows.append(idx)
+        sigmas.append(np.full(len(idx), np.nan if spec.sigma_mm is None else spec.sigma_mm))
+    def_index = np.concatenate(def_rows)
+    sigma = np.concatenate(sigmas)
+    def_modes = np.ascontiguousarray(modes[:, def_index].reshape(kit.N_IDENTITIES, -1))
+    sources = np.unique(np.concatenate([seam_verts, twin_skin]))
+    transfer = _transfer_matrix(neutral, def_index, sigma, sources, skin_n)
+
+    rigid = []
+    for spec in SPECS:
+        if spec.rigid:
+            idx = np.arange(spec.verts[0], spec.verts[1] + 1)
+            x0 = neutral[idx]
+            c0 = x0.mean(0)
+            xc = x0 - c0
+            dk = modes[:, idx]  # (100, n, 3)
+            rigid.append(_Rigid(name=spec.name, index=idx, centred=xc, centroid=c0, h0=xc.T @ xc,
+                                hk=np.einsum("ni,knj->kij", xc, dk), dbar=dk.mean(1)))
+
+    centres, axes = {}, {}
+    for side in ("left", "right"):
+        comp = next(c for c in components if c.name == f"eyeball_{side}")
+        centres[side], axes[side] = _eye_frame(neutral, polys, comp, IRIS_POLYS[comp.name])
+
+    for arr in (neutral, u, s, vt, def_modes, def_index, seam_polys, seam_verts, twins, twin_skin):
+        arr.flags.writeable = False
+    return InteriorModel(
+        folder=folder, neutral=neutral, components=components, ridge=RIDGE, seam_polys=seam_polys,
+        seam_verts=seam_verts, twins=twins, twin_skin=twin_skin, eye_centres=centres, eye_axes=axes,
+        basis_u=u, basis_s=s, basis_vt=vt, def_index=def_index, def_modes=def_modes, transfer=transfer,
+        rigid=tuple(rigid),
+    )
+
+
+def _components(polys, poly_uvs, uvs, folder) -> tuple[Component, ...]:
+    out = []
+    for spec in SPECS:
+        p0, p1 = spec.polys
+        v0, v1 = spec.verts
+        idx = np.arange(p0, p1 + 1)
+        pp = polys[idx]
+        used = pp[pp >= 0]
+        own = (used >= v0) & (used <= v1)
+        if spec.name == "skin" or spec.name.endswith("socket") or "_socket_" in spec.name:
+            own |= used < kit.SKIN_VERTS  # sockets share the skin's seam vertices
+        if not own.all():
+            raise BadInputError(f"polygons {p0}-{p1} ({spec.name}) use vertices outside {v0}-{v1}: "
+                                "not the ICT-FaceKit topology", path=folder / "generic_neutral_mesh.obj")
+        pu = poly_uvs[idx]
+        corner = pu >= 0
+        iris = None
+        if spec.name in IRIS_POLYS:
+            i0, i1 = IRIS_POLYS[spec.name]
+            iris_poly = (idx >= i0) & (idx <= i1)
+            iris = np.broadcast_to(iris_poly[:, None], pu.shape)[corner]
+        # One UV per used corner (the sclera and iris of an eye share kit UVs but not image UVs).
+        img = material_uv(spec.material, uvs[pu[corner]], iris)
+        key = pu[corner] * 2 + (0 if iris is None else iris.astype(np.int64))
+        uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        local = np.full(pu.shape, -1, dtype=np.int64)
+        local[corner] = inverse.ravel()
+        out.append(Component(name=spec.name, material=spec.material, poly_index=idx, polys=pp,
+                             uvs=img[first], poly_uvs=local, vertex_range=spec.verts, rigid=spec.rigid))
+    for c in out:
+        for arr in (c.poly_index, c.polys, c.uvs, c.poly_uvs):
+            arr.flags.writeable = False
+    return tuple(out)
+
+
+def _transfer_matrix(neutral, def_index, sigma, sources, n_skin) -> sp.csr_matrix:
+    """(n_def, n_skin) rows of Gaussian weights on the source skin vertices, normalized to sum
+    to 1 where they sum to more (near the seam: an average), left as they are elsewhere (a fade)."""
+    tree = cKDTree(neutral[sources])
+    rows, cols, vals = [], [], []
+    for k, (vi, sg) in enumerate(zip(def_index, sigma)):
+        if not np.isfinite(sg):
+            continue
+        near = tree.query_ball_point(neutral[vi], CUTOFF_SIGMAS * sg)
+        if not near:
+            continue
+        near = np.asarray(near)
+        d = np.linalg.norm(neutral[sources[near]] - neutral[vi], axis=1)
+        w = np.exp(-((d / sg) ** 2))
+        w /= max(w.sum(), 1.0)
+        rows.append(np.full(len(near), k))
+        cols.append(sources[near])
+        vals.append(w)
+    if not rows:
+        return sp.csr_matrix((len(def_index), n_skin))
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(len(def_index), n_skin))
+
+
+def _eye_frame(neutral, polys, comp: Component, iris_polys) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation centre (sphere fit to the sclera behind the cornea) and gaze axis (towards the
+    centroid of the iris disc) of one eyeball, neutral."""
+    i0, i1 = iris_polys
+    sclera_polys = comp.poly_index[comp.poly_index < i0]
+    sclera = np.unique(polys[sclera_polys][polys[sclera_polys] >= 0])
+    x = neutral[sclera]
+    front = x[:, 2] > np.percentile(x[:, 2], 60)
+    back = x[~front]
+    a = np.c_[2 * back, np.ones(len(back))]
+    sol = np.linalg.lstsq(a, (back**2).sum(1), rcond=None)[0]
+    centre = sol[:3]
+    iris = np.unique(polys[i0 : i1 + 1][polys[i0 : i1 + 1] >= 0])
+    xi = neutral[iris]
+    radius = np.sqrt(sol[3] + centre @ centre)
+    disc = xi[np.linalg.norm(xi - centre, axis=1) > radius]  # the iris disc, in front of the ball
+    axis = disc.mean(0) - centre
+    return centre, axis / np.linalg.norm(axis)
+
+
+# --------------------------------------------------------------------------- fitting
+
+
+def _checked_skin(skin_mm, key: str = "skin_mm") -> np.ndarray:
+    try:
+        v = np.asarray(skin_mm, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise BadInputError("is not an array of numbers", key=key) from None
+    want = (kit.SKIN_VERTS, 3)
+    if v.shape != want:
+        raise BadInputError(f"has shape {v.shape}; complete heads need the ICT skin topology {want}", key=key)
+    finite = np.isfinite(v).all(axis=1)
+    if not finite.all():
+        bad = np.nonzero(~finite)[0]
+        raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}", key=key)
+    return v
+
+
+def fit_identity(model: InteriorModel, skin_mm, *, ridge: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Ridge fit of a skin on the kit's identity modes.
+
+    skin_mm: (11248, 3) mm on the template's topology. Returns (w (100,) float64, residual
+    (11248, 3) float64 mm = skin - (neutral + sum_i w_i mode_i)). ``ridge`` (mm^2) defaults to
+    ``model.ridge`` (RIDGE). BadInputError (key 'skin_mm') for another shape or NaN / inf.
+    """
+    v = _checked_skin(skin_mm)
+    lam = model.ridge if ridge is None else float(ridge)
+    if not lam >= 0:
+        raise BadInputError("must be a number >= 0", key="ridge")
+    r = (v - model.neutral[: kit.SKIN_VERTS]).ravel()
+    s = model.basis_s
+    w = model.basis_vt.T @ ((s / (s * s + lam)) * (model.basis_u.T @ r))
+    fitted = model.basis_u @ (s * (model.basis_vt @ w))
+    return w, (r - fitted).reshape(-1, 3)
+
+
+def _kabsch(h: np.ndarray) -> np.ndarray:
+    """The rotation R maximizing trace(R H) for H = sum x0c^T xc (3, 3): x ~ R x0."""
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+
+
+def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None) -> Head:
+    """The given skin with the kit's interior fitted to it (see the module docstring)."""
+    skin = _checked_skin(skin_mm)
+    w, residual = fit_identity(model, skin, ridge=ridge)
+    verts = np.empty((KIT_VERTS, 3))
+    verts[: kit.SKIN_VERTS] = skin
+    # Deformable interior: linear model + residual carried over from the seam.
+    lin = model.neutral[model.def_index] + (w @ model.def_modes).reshape(-1, 3)
+    verts[model.def_index] = lin + model.transfer @ residual
+    # Rigid pieces: Kabsch from their neutral shape to their linear-model position.
+    rigid = {}
+    for g in model.rigid:
+        h = g.h0 + np.tensordot(w, g.hk, 1)
+        centroid = g.centroid + w @ g.dbar
+        r = _kabsch(h)
+        verts[g.index] = g.centred @ r.T + centroid
+        rigid[g.name] = (r, centroid - r @ g.centroid)
+    # Twins sit on their skin vertex exactly.
+    verts[model.twins] = skin[model.twin_skin]
+    dist = np.linalg.norm(residual, axis=1)
+    return Head(verts=verts, components=model.components, weights=w, skin_residual_mm=float(dist.mean()),
+                skin_residual_max_mm=float(dist.max()), rigid=rigid)
+
+
+def kit_head(model: InteriorModel, weights) -> np.ndarray:
+    """(26719, 3) mm: the kit's own linear model at identity ``weights`` (100,), every vertex
+    (the reference complete_head is measured against)."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (kit.N_IDENTITIES,):
+        raise BadInputError(f"has shape {w.shape}, expected ({kit.N_IDENTITIES},)", key="weights")
+    return _full_modes_product(model, w)
+
+
+def _full_modes_product(model: InteriorModel, w: np.ndarray) -> np.ndarray:
+    modes = _full_modes(model.folder)
+    return model.neutral + np.tensordot(w, modes, 1)
+
+
+@functools.lru_cache(maxsize=1)
+def _full_modes(folder: Path) -> np.ndarray:
+    neutral = kit.read_neutral(folder).verts
+    return np.stack([read_obj_vertices(folder / f"identity{i:03d}.obj", KIT_VERTS) * kit.CM_TO_MM - neutral
+                     for i in range(kit.N_IDENTITIES)])
+
+
+# --------------------------------------------------------------------------- collisions
+
+
+def winding_numbers(points: np.ndarray, tris_xyz: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+    """Generalized winding number of a closed triangle mesh at each point (van Oosterom and
+    Strackee's solid angle): about 1 inside, 0 outside. points (N, 3), tris_xyz (T, 3, 3)."""
+    points = np.asarray(points, dtype=np.float64)
+    out = np.zeros(len(points))
+    step = max(1, chunk // max(len(tris_xyz), 1))
+    for s in range(0, len(points), step):
+        p = points[s : s + step, None, None, :]
+        abc = tris_xyz[None] - p  # (n, T, 3, 3)
+        a, b, c = abc[:, :, 0], abc[:, :, 1], abc[:, :, 2]
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        det = np.einsum("ntk,ntk->nt", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ntk,ntk->nt", a, b) * lc + np.einsum("ntk,ntk->nt", b, c) * la
+               + np.einsum("ntk,ntk->nt", c, a) * lb)
+        out[s : s + step] = np.arctan2(det, den).sum(1) / (2 * np.pi)
+    return out
+
+
+def point_triangle_distance(points: np.ndarray, tris_xyz: np.ndarray) -> np.ndarray:
+    """(N,) distance from each point to the nearest of the triangles (T, 3, 3) (exact, Ericson's
+    closest-point regions), vectorized over all pairs."""
+    p = np.asarray(points, dtype=np.float64)[:, None, :]
+    a, b, c = (tris_xyz[None, :, k] for k in range(3))
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    denom = np.where(np.abs(denom) > 1e-30, denom, 1e-30)
+    v, w = vb / denom, vc / denom
+    closest = a + ab * v[..., None] + ac * w[..., None]  # interior region
+    eps = 1e-30
+
+    def edge(mask, start, vec, t):
+        nonlocal closest
+        closest = np.where(mask[..., None], start + vec * np.clip(t, 0, 1)[..., None], closest)
+
+    edge((vc <= 0) & (d1 >= 0) & (d3 <= 0), a, ab, d1 / np.where(np.abs(d1 - d3) > eps, d1 - d3, eps))
+    edge((vb <= 0) & (d2 >= 0) & (d6 <= 0), a, ac, d2 / np.where(np.abs(d2 - d6) > eps, d2 - d6, eps))
+    bc = c - b
+    t_bc = (d4 - d3) / np.where(np.abs((d4 - d3) + (d5 - d6)) > eps, (d4 - d3) + (d5 - d6), eps)
+    edge((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), b, bc, t_bc)
+    closest = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, closest)
+    closest = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, closest)
+    closest = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, closest)
+    return np.linalg.norm(closest - p, axis=-1).min(1)
+
+
+@functools.lru_cache(maxsize=4)
+def _rim_vertices(model: InteriorModel, rings: int) -> dict:
+    """Skin vertices within ``rings`` polygon rings of each opening's seam:
+    {'eyelids_left', 'eyelids_right', 'lips'} -> (n,) int64."""
+    from ..template import adjacency
+
+    skin_n = kit.SKIN_VERTS
+    skin = model.components[0]
+    adj = adjacency(skin.polys, skin_n)
+    out = {}
+    for name, comps in (("eyelids_left", ("eye_socket_left",)), ("eyelids_right", ("eye_socket_right",)),
+                        ("lips", ("mouth_socket",))):
+        polys = np.concatenate([model.component(c).polys for c in comps])
+        mask = np.zeros(skin_n, bool)
+        used = polys[(polys >= 0) & (polys < skin_n)]
+        mask[used] = True
+        for _ in range(rings):
+            mask |= adj @ mask > 0
+        out[name] = np.nonzero(mask)[0]
+    return out
+
+
+def _closed_tris(model: InteriorModel, name: str, sclera_only: bool = False) -> np.ndarray:
+    from ..io.obj import triangulate
+
+    comp = model.component(name)
+    polys = comp.polys
+    if sclera_only and name in IRIS_POLYS:
+        polys = polys[comp.poly_index < IRIS_POLYS[name][0]]
+    return triangulate(polys)
+
+
+def penetrations(model: InteriorModel, head: Head, *, rings: int = 3) -> dict:
+    """Deepest eyelid vertex inside its eyeball (the sclera, a closed mesh) and deepest lip
+    vertex inside a tooth (each tooth is closed), mm, 0 when none is inside.
+
+    Eyelid / lip vertices: skin vertices within ``rings`` polygon rings of the eye / mouth seam.
+    Inside: winding number > 0.5; depth: exact distance to the piece's surface.
+    Returns {'eyelids_left', 'eyelids_right', 'lips_upper_teeth', 'lips_lower_teeth'} -> mm.
+    """
+    rim = _rim_vertices(model, rings)
+    v = head.verts
+    out = {}
+    for key, verts_of, piece in (("eyelids_left", "eyelids_left", "eyeball_left"),
+                                 ("eyelids_right", "eyelids_right", "eyeball_right"),
+                                 ("lips_upper_teeth", "lips", "teeth_upper"),
+                                 ("lips_lower_teeth", "lips", "teeth_lower")):
+        tris = v[_closed_tris(model, piece, sclera_only=True)]
+        pts = v[rim[verts_of]]
+        lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
+        pts = pts[((pts >= lo) & (pts <= hi)).all(1)]
+        depth = 0.0
+        if len(pts):
+            inside = pts[winding_numbers(pts, tris) > 0.5]
+            if len(inside):
+                depth = float(point_triangle_distance(inside, tris).max())
+        out[key] = depth
+    return out
