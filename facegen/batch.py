@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import BadInputError, FacegenError, WriteError
+from .io.atomic import move_into_place
 from .recipe import Recipe, item_id, item_spec, spec_hash
 
 RUN_FORMAT = "facegen-run"
@@ -174,15 +175,7 @@ def run_item(recipe: Recipe, index: int, out: Path, pictures: bool, src=None, mo
         raise WriteError(f"cannot write here ({e.strerror})", path=stage_root) from None
     try:
         result = make_item(models, recipe, index, stage, pictures=pictures, named=named)
-        os.chmod(stage, 0o755)
-        final = out / aid
-        if final.exists():
-            old = stage_root / f"{aid}.old.{os.getpid()}"
-            os.replace(final, old)
-            os.replace(stage, final)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(stage, final)
+        move_into_place(stage, out / aid, stage_root / f"{aid}.old.{os.getpid()}")
     except OSError as e:
         shutil.rmtree(stage, ignore_errors=True)
         if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):

@@ -70,18 +70,23 @@ def atomic_dir(path: str | os.PathLike, *, overwrite: bool = False) -> Iterator[
         raise WriteError(f"cannot write here ({e.strerror})", path=path) from None
     try:
         yield stage
-        os.chmod(stage, 0o777 & ~_umask())  # mkdtemp makes 0700
-        if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(path, old)
-            os.replace(stage, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(stage, path)
+        move_into_place(stage, path, path.with_name(f".{path.name}.old"))
     except OSError as e:
         shutil.rmtree(stage, ignore_errors=True)
         raise WriteError(f"cannot write ({e.strerror})", path=path) from None
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
+
+
+def move_into_place(stage: Path, path: Path, old: Path) -> None:
+    """Rename the finished folder ``stage`` to ``path``; an existing ``path`` is first moved to
+    ``old`` (same file system) and deleted after, so ``path`` is never half old, half new."""
+    os.chmod(stage, 0o777 & ~_umask())  # mkdtemp makes 0700
+    if path.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(path, old)
+        os.replace(stage, path)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(stage, path)
