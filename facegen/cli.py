@@ -337,13 +337,15 @@ def _contact_sheet(out, report, picture) -> None:
 @click.option("--temperature", type=click.FloatRange(min=0), default=1.0, show_default=True,
               help="Without a recipe: scale of the latent draw; below 1 gives more average faces.")
 @click.option("--no-textures", is_flag=True, help="Without a recipe: skip the albedo (flat grey material).")
+@click.option("--texture-source", type=click.Choice(["gan", "procedural"]), default="gan", show_default=True,
+              help="Without a recipe: albedo from the texture GAN + upscaler, or from the procedural skin model.")
 @click.option("--resolution", type=click.IntRange(min=16), help="Without a recipe: albedo px per UDIM tile.")
 @click.option("--formats", default="obj,glb", show_default=True, help="Without a recipe: obj, glb or both.")
 @click.option("--expressions", is_flag=True, help="Without a recipe: add the 53 ARKit shapes as glTF morph targets.")
 @click.option("--picture", type=click.Path(dir_okay=False), help="Also write a contact sheet of the first heads (PNG).")
 @batch_options
 @_user_errors
-def sample(recipe, count, seed, temperature, no_textures, resolution, formats, expressions, picture, out,
+def sample(recipe, count, seed, temperature, no_textures, texture_source, resolution, formats, expressions, picture, out,
            model_name, shard, resume, overwrite, jobs, backend, no_pictures, src):
     """Write textured random heads (OBJ + glTF per asset), from options or a recipe.
 
@@ -372,7 +374,7 @@ def sample(recipe, count, seed, temperature, no_textures, resolution, formats, e
         if bad or not fmts:
             raise click.BadParameter(f"'{formats}': expected obj, glb or obj,glb", param_hint="--formats")
         parsed = implicit_recipe(count=count, seed=seed or 0, out=out, model=model_name, temperature=temperature,
-                                 textures=Textures(enabled=not no_textures, resolution=resolution),
+                                 textures=Textures(enabled=not no_textures, source=texture_source, resolution=resolution),
                                  formats=fmts, expressions=expressions)
     _run_recipe(parsed, model_name=model_name, shard=shard, resume=resume, overwrite=overwrite, jobs=jobs,
                 backend=backend, no_pictures=no_pictures, src=src, picture=picture)
@@ -428,7 +430,7 @@ def validate(recipe, model_name, src):
     template = model_template(name, src)
     parsed = parse_recipe(recipe, template)
     resolve_model(name)
-    if parsed.textures.enabled:
+    if parsed.textures.enabled and parsed.textures.source == "gan":
         from .texture.sample import DEFAULT_GAN, DEFAULT_UPSCALER, load_texture_gan, load_upscaler
 
         gan = load_texture_gan(parsed.textures.model or DEFAULT_GAN)

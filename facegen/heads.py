@@ -63,7 +63,11 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
     shape = load_shape_model(name, template)
     models = Models(shape, template, hashes={"shape": folder_hash(shape.source), "template": template.hash})
     tex = recipe.textures
-    if tex.enabled:
+    if tex.enabled and tex.source == "procedural":
+        from . import __version__
+
+        models.hashes["texture"] = f"procedural {__version__}"
+    elif tex.enabled:
         from .texture.sample import load_texture_gan, load_upscaler
 
         models.gan = load_texture_gan(tex.model)
@@ -185,10 +189,12 @@ def texture_source(recipe: Recipe, index: int) -> tuple[int, int]:
 
 def albedo_srgb8(models: Models, recipe: Recipe, index: int) -> np.ndarray:
     """(H, 2H, 3) uint8 sRGB atlas of item ``index`` at the recipe's resolution."""
-    from .texture.albedo import downsample_atlas, from_srgb8, to_srgb8
+    from .texture.albedo import downsample_atlas, from_srgb8, make_albedo, to_srgb8
     from .texture.sample import sample_encoded
 
     seed, k = texture_source(recipe, index)
+    if recipe.textures.source == "procedural":
+        return to_srgb8(make_albedo(models.template, seed, k, tile_px=recipe.textures.resolution or 1024))
     enc = sample_encoded(models.gan, 1, seed, start=k, psi=recipe.textures.psi, upscaler=models.upscaler, batch=1,
                          template=models.template)[0]
     img = np.round(enc * 255.0).astype(np.uint8)
@@ -276,7 +282,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                     lap("pictures")
                 metrics["edits"].append(row)
                 z, verts = result.z, result.verts
-        if models.gan is not None:
+        if recipe.textures.enabled:
             albedo = albedo_srgb8(models, recipe, index)
             metrics["texture"] = {"seed": texture_source(recipe, index)[0], "index": texture_source(recipe, index)[1],
                                   "px": int(albedo.shape[0])}

@@ -8,6 +8,7 @@
     expressions: false            # optional: the kit's 53 ARKit shapes as glTF morph targets
     textures:                     # optional: albedo maps (default on, 1024 px per UDIM tile)
       enabled: true
+      source: gan                 # gan (the texture GAN and upscaler) or procedural (facegen data albedo's maps)
       model: texture-gan
       upscaler: texture-upscaler  # or none: the GAN's own resolution
       resolution: 1024            # px per tile: the GAN's, the upscaler's, or a power-of-two step between
@@ -54,6 +55,7 @@ RECIPE_VERSION = 1
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._ -]*$")
 OPTION_KEYS = ("iterations", "lr", "w_reg", "scope", "regularize", "solver")
 FORMATS = ("obj", "glb")
+TEXTURE_SOURCES = ("gan", "procedural")
 TOP_KEYS = ("version", "model", "out", "seed", "formats", "expressions", "textures", "options", "random", "faces")
 
 
@@ -112,6 +114,7 @@ class FaceRecipe:
 @dataclass(frozen=True)
 class Textures:
     enabled: bool = True
+    source: str = "gan"  # "gan": the texture GAN (+ upscaler); "procedural": the chromophore model of facegen data albedo
     model: str | None = None  # texture GAN (default texture-gan)
     upscaler: str | None = None  # default texture-upscaler; "none" keeps the GAN's resolution
     resolution: int | None = None  # px per UDIM tile; None: the upscaler's (or the GAN's) full size
@@ -277,10 +280,12 @@ def _part_controls(node: Located, template, earlier: set[str], allow_from: bool)
 def _textures(node: Located) -> Textures:
     if isinstance(node.value, bool):
         return Textures(enabled=node.value)
-    node.mapping(optional=("enabled", "model", "upscaler", "resolution", "psi"))
+    node.mapping(optional=("enabled", "source", "model", "upscaler", "resolution", "psi"))
     kw = {}
     if "enabled" in node.value:
         kw["enabled"] = node.child("enabled").boolean()
+    if "source" in node.value:
+        kw["source"] = node.child("source").choice(TEXTURE_SOURCES)
     for k in ("model", "upscaler"):
         if k in node.value:
             kw[k] = node.child(k).string()

@@ -295,3 +295,15 @@ def test_expression_morph_targets_in_the_glb(kit_dir, tex, tmp_path):
     mesh = json.loads(data[20:20 + length])["meshes"][0]
     names = mesh["extras"]["targetNames"]
     assert len(names) == 53 and "jawOpen" in names and len(mesh["primitives"][0]["targets"]) == 53
+
+
+def test_procedural_textures_need_no_texture_models(kit_dir, tmp_path):
+    from facegen.io.images import read_image
+
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("version: 1\ntextures: {source: procedural, resolution: 64}\nrandom: {count: 1}\n")
+    r = run("sample", recipe, "--out", tmp_path / "out", "--no-pictures", "--src", kit_dir)
+    assert r.exit_code == 0, r.output
+    albedo = read_image(tmp_path / "out" / "head_0_00000" / "head_0_00000_albedo.png")
+    assert albedo.shape == (64, 128, 3) and albedo.std() > 5  # a real map, not the flat grey of textures: false
+    assert json.loads((tmp_path / "out" / "run.json").read_text())["models"]["texture"].startswith("procedural")
