@@ -251,6 +251,7 @@ def recipe_text(recipe: Recipe) -> str:
     tex = recipe.textures
     lines = ["# the recipe of `facegen sample` with options", "version: 1", f"seed: {recipe.seed}",
              f"formats: [{', '.join(recipe.formats)}]", f"expressions: {str(recipe.expressions).lower()}",
+             *([f"interior: {str(recipe.interior).lower()}"] if recipe.interior is not None else []),
              f"textures: {{enabled: {str(tex.enabled).lower()}, source: {tex.source}"
              + (f", resolution: {tex.resolution}" if tex.resolution else "") + "}",
              f"random: {{count: {recipe.random_count}, temperature: {recipe.random_temperature}}}"]

@@ -342,10 +342,12 @@ def _contact_sheet(out, report, picture) -> None:
 @click.option("--resolution", type=click.IntRange(min=16), help="Without a recipe: albedo px per UDIM tile.")
 @click.option("--formats", default="obj,glb", show_default=True, help="Without a recipe: obj, glb or both.")
 @click.option("--expressions", is_flag=True, help="Without a recipe: add the 53 ARKit shapes as glTF morph targets.")
+@click.option("--no-interior", is_flag=True, help="Without a recipe: the skin alone (no eyes, teeth, mouth interior).")
 @click.option("--picture", type=click.Path(dir_okay=False), help="Also write a contact sheet of the first heads (PNG).")
 @batch_options
 @_user_errors
-def sample(recipe, count, seed, temperature, no_textures, texture_source, resolution, formats, expressions, picture, out,
+def sample(recipe, count, seed, temperature, no_textures, texture_source, resolution, formats, expressions, no_interior,
+           picture, out,
            model_name, shard, resume, overwrite, jobs, backend, no_pictures, src):
     """Write textured random heads (OBJ + glTF per asset), from options or a recipe.
 
@@ -375,7 +377,7 @@ def sample(recipe, count, seed, temperature, no_textures, texture_source, resolu
             raise click.BadParameter(f"'{formats}': expected obj, glb or obj,glb", param_hint="--formats")
         parsed = implicit_recipe(count=count, seed=seed or 0, out=out, model=model_name, temperature=temperature,
                                  textures=Textures(enabled=not no_textures, source=texture_source, resolution=resolution),
-                                 formats=fmts, expressions=expressions)
+                                 formats=fmts, expressions=expressions, interior=False if no_interior else None)
     _run_recipe(parsed, model_name=model_name, shard=shard, resume=resume, overwrite=overwrite, jobs=jobs,
                 backend=backend, no_pictures=no_pictures, src=src, picture=picture)
 

@@ -48,6 +48,7 @@ class Models:
     gan: object | None = None
     upscaler: object | None = None
     expressions: list | None = None
+    interior: object | None = None  # facegen.interior.InteriorModel when heads are complete
     hashes: dict = field(default_factory=dict)
 
 
@@ -81,12 +82,23 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
             models.upscaler = load_upscaler(tex.upscaler)
             models.hashes["texture_upscaler"] = folder_hash(models.upscaler.source)
         check_resolution(recipe, models)
-    if recipe.expressions:
-        from .assets.expressions import expression_deltas
+    from .template import ICT_NAME
 
-        if template.n_verts != 11248:
+    is_ict = template.name == ICT_NAME
+    if recipe.interior and not is_ict:
+        raise BadInputError("eyes, teeth and mouth interior exist only for the ICT template; set interior: false",
+                            key="interior")
+    if recipe.interior is None and is_ict or recipe.interior:
+        from .interior import load_interior_model
+
+        models.interior = load_interior_model(src)
+        models.hashes["interior"] = "ict-facekit"
+    if recipe.expressions:
+        from .assets.expressions import expression_deltas, head_expression_deltas
+
+        if not is_ict:
             raise BadInputError("the ARKit expression shapes exist only for the ICT template", key="expressions")
-        models.expressions = expression_deltas(src)
+        models.expressions = head_expression_deltas(src) if models.interior is not None else expression_deltas(src)
     return models
 
 
@@ -291,21 +303,36 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
         lap("texture")
         png = png_bytes(albedo)
         lap("png")
-        morphs = None
-        if models.expressions is not None:
-            morphs = models.expressions
         header = [f"facegen {aid}: recipe item {index}, seed {recipe.seed}",
                   f"models: {', '.join(f'{k} {v}' for k, v in sorted(models.hashes.items()))}", HEADER]
-        files = write_asset(folder, aid, template, verts, png, header_lines=header, morph_targets=morphs,
-                            formats=recipe.formats)
+        head = None
+        if models.interior is not None:
+            from .assets.writer import write_head_asset
+            from .interior import complete_head, interior_materials
+
+            head = complete_head(models.interior, verts)
+            materials = interior_materials(models.interior, *texture_source(recipe, index))
+            morphs = head.morph_targets(models.expressions) if models.expressions is not None else None
+            metrics["interior"] = {"skin_residual_mm": round(float(head.skin_residual_mm), 4),
+                                   "retreat_mm": {k: round(float(v), 4) for k, v in head.retreat_mm.items()}}
+            lap("interior")
+            files = write_head_asset(folder, aid, head, png, materials=materials, header_lines=header,
+                                     morph_targets=morphs, formats=recipe.formats)
+        else:
+            files = write_asset(folder, aid, template, verts, png, header_lines=header,
+                                morph_targets=models.expressions, formats=recipe.formats)
         lap("write")
         for name, body in extra_files.items():
             (folder / name).write_bytes(body)
             files[name] = hashlib.sha256(body).hexdigest()
         if pictures:
             colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
-            thumb = side_by_side([render(verts, template.tris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX))
-                                  for v in ("front", "three_quarter")], gap=0)
+            rverts, rtris = verts, template.tris
+            if head is not None:
+                rverts, rtris, colors = head_preview(head, colors, materials)
+            bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
+            thumb = side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
+                                         bounds=bounds) for v in ("front", "three_quarter")], gap=0)
             name = f"{aid}_thumb.png"
             write_image(folder / name, thumb)
             files[name] = hashlib.sha256((folder / name).read_bytes()).hexdigest()
@@ -313,6 +340,51 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
         return {"files": dict(sorted(files.items())), "metrics": metrics, "seconds": t}
     finally:
         torch.set_num_threads(threads)
+
+
+def head_preview(head, skin_colors: np.ndarray, materials) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(verts, tris, colours) of a complete head for the vertex-colour renderer: the skin in its
+    albedo, each opaque interior part in its map's colours (translucent films are left out)."""
+    from .io.obj import triangulate
+    from .texture.atlas import sample_bilinear
+
+    colors = np.full((len(head.verts), 3), 0.5)
+    colors[: len(skin_colors)] = skin_colors
+    by_name = {m.name: m for m in materials}
+    tris = []
+    for comp in head.components:
+        mat = by_name.get(comp.material)
+        if comp.name != "skin" and (mat is None or mat.alpha_mode != "OPAQUE"):
+            continue
+        tris.append(triangulate(comp.polys))
+        if comp.name == "skin" or mat is None:
+            continue
+        base = np.asarray(mat.base_color[:3], np.float64)
+        if mat.texture_png is not None:
+            img = _decode_png(mat.texture_png)[..., :3].astype(np.float64) / 255.0
+            corners = comp.polys >= 0
+            v_idx, uv_idx = comp.polys[corners], comp.poly_uvs[corners]
+            uv = comp.uvs[uv_idx]
+            # sample_bilinear reads u in units of the image height: scale u by width / height.
+            samples = sample_bilinear(img, np.stack([uv[:, 0] * img.shape[1] / img.shape[0], uv[:, 1]], 1))
+            acc = np.zeros((len(head.verts), 3))
+            np.add.at(acc, v_idx, samples)
+            n = np.bincount(v_idx, minlength=len(head.verts))
+            own = n > 0
+            colors[own] = acc[own] / n[own, None] * base
+        else:
+            lo, hi = comp.vertex_range
+            colors[lo : hi + 1] = base
+    return head.verts, np.concatenate(tris), colors
+
+
+def _decode_png(data: bytes) -> np.ndarray:
+    from .io.images import read_image
+
+    with tempfile.TemporaryDirectory(prefix="facegen-png-") as d:
+        path = Path(d) / "image.png"
+        path.write_bytes(data)
+        return read_image(path)
 
 
 def describe_seconds(t: dict) -> str:

@@ -6,6 +6,7 @@
     seed: 0                       # optional: the recipe seed; item i depends only on (seed, i)
     formats: [obj, glb]           # optional: which files each asset gets
     expressions: false            # optional: the kit's 53 ARKit shapes as glTF morph targets
+    interior: true                # optional: eyes, teeth, mouth interior (default on the ICT template)
     textures:                     # optional: albedo maps (default on, 1024 px per UDIM tile)
       enabled: true
       source: gan                 # gan (the texture GAN and upscaler) or procedural (facegen data albedo's maps)
@@ -56,7 +57,8 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._ -]*$")
 OPTION_KEYS = ("iterations", "lr", "w_reg", "scope", "regularize", "solver")
 FORMATS = ("obj", "glb")
 TEXTURE_SOURCES = ("gan", "procedural")
-TOP_KEYS = ("version", "model", "out", "seed", "formats", "expressions", "textures", "options", "random", "faces")
+TOP_KEYS = ("version", "model", "out", "seed", "formats", "expressions", "interior", "textures", "options", "random",
+            "faces")
 
 
 @dataclass(frozen=True)
@@ -134,6 +136,7 @@ class Recipe:
     textures: Textures = Textures()
     formats: tuple[str, ...] = FORMATS
     expressions: bool = False
+    interior: bool | None = None  # None: on for the ICT template, off for a studio template
 
     @property
     def count(self) -> int:
@@ -334,6 +337,8 @@ def parse_recipe(path, template, *, out: str | Path | None = None, seed: int | N
         kw["formats"] = tuple(n for n in FORMATS if n in names)
     if "expressions" in doc.value:
         kw["expressions"] = doc.child("expressions").boolean()
+    if "interior" in doc.value:
+        kw["interior"] = doc.child("interior").boolean()
     if "textures" in doc.value:
         kw["textures"] = _textures(doc.child("textures"))
     if "random" in doc.value:
@@ -417,7 +422,7 @@ def _jsonable(x):
 def item_spec(recipe: Recipe, index: int) -> dict:
     """Everything item ``index`` depends on, as plain JSON (hashed for resuming)."""
     common = {"seed": recipe.seed, "formats": list(recipe.formats), "expressions": recipe.expressions,
-              "textures": _jsonable(recipe.textures)}
+              "interior": recipe.interior, "textures": _jsonable(recipe.textures)}
     if index < len(recipe.faces):
         f = recipe.faces[index]
         spec = {"name": f.name, "base": f.base.fingerprint(), "parts": _jsonable(f.parts),
@@ -444,6 +449,8 @@ def item_id(recipe: Recipe, index: int) -> str:
 
 
 def implicit_recipe(*, count: int, seed: int, out, model: str | None = None, temperature: float = 1.0,
-                    textures: Textures = Textures(), formats=FORMATS, expressions: bool = False) -> Recipe:
+                    textures: Textures = Textures(), formats=FORMATS, expressions: bool = False,
+                    interior: bool | None = None) -> Recipe:
     """The recipe `facegen sample --count N --seed S --out DIR` runs."""
-    return Recipe(None, model, Path(out), (), seed, count, temperature, (), textures, tuple(formats), expressions)
+    return Recipe(None, model, Path(out), (), seed, count, temperature, (), textures, tuple(formats), expressions,
+                  interior)

@@ -64,10 +64,10 @@ def test_sample_writes_textured_assets_and_a_report(kit_dir, template, tex, tmp_
     assert r.exit_code == 0, r.output
     folder = out / "head_4_00001"
     names = sorted(p.name for p in folder.iterdir())
-    assert names == ["head_4_00001.glb", "head_4_00001.mtl", "head_4_00001.obj", "head_4_00001_albedo.png",
-                     "head_4_00001_thumb.png"]
-    mesh = trimesh.load(folder / "head_4_00001.obj", process=False, maintain_order=True)
-    assert mesh.vertices.shape[0] >= template.n_verts  # trimesh splits UV seams; positions are the head's
+    assert set(names) >= {"head_4_00001.glb", "head_4_00001.mtl", "head_4_00001.obj", "head_4_00001_albedo.png",
+                          "head_4_00001_eyes.png", "head_4_00001_teeth_gums.png", "head_4_00001_thumb.png"}
+    scene = trimesh.load(folder / "head_4_00001.obj", process=False, maintain_order=True)
+    assert len(scene.geometry) >= 5  # skin, eyes, teeth and gums, sockets, lashes: one per material
     report = json.loads((out / "report.json").read_text())
     assert report["written"] == 2 and not report["missing"] and not report["failed"]
     assert set(report["timing"]["breakdown_mean_seconds"]) >= {"decode", "texture", "write"}
@@ -89,7 +89,7 @@ def test_sample_writes_textured_assets_and_a_report(kit_dir, template, tex, tmp_
     expected = decode(model, sample_latents(model, 4, [1]))[0]
     from facegen.io.obj import read_obj
 
-    got = read_obj(folder / "head_4_00001.obj").verts
+    got = read_obj(folder / "head_4_00001.obj").verts[: template.n_verts]  # the skin; the interior follows
     assert np.abs(got - expected).max() < 1e-4  # mm; 6 decimals in the file, batch-1 vs batch-16 rounding
 
 
@@ -101,7 +101,7 @@ def test_three_shards_equal_one_run_byte_for_byte(kit_dir, tex, tmp_path):
         r = run("sample", recipe, "--out", three, "--shard", f"{k}/3", "--resume", "--src", kit_dir)
         assert r.exit_code == 0, r.output
     a, b = tree_bytes(one), tree_bytes(three)
-    assert len(a) == 5 * 5 + 1 and a.keys() == b.keys()
+    assert len(a) == 5 * 10 + 1 and a.keys() == b.keys()  # 5 heads of 10 files, and the manifest
     assert all(a[k] == b[k] for k in a), [k for k in a if a[k] != b[k]]
     # Shards run elsewhere and copied together: `facegen report` merges them.
     (three / "manifest.jsonl").unlink()
@@ -286,15 +286,19 @@ def test_expression_morph_targets_in_the_glb(kit_dir, tex, tmp_path):
     r = run("sample", recipe, "--out", out, "--count", 1, "--no-pictures", "--src", kit_dir)
     assert r.exit_code == 0, r.output
     glb = out / "head_4_00000" / "head_4_00000.glb"
-    assert sorted(p.name for p in glb.parent.iterdir()) == ["head_4_00000.glb", "head_4_00000_albedo.png"]
+    names = {p.name for p in glb.parent.iterdir()}
+    assert "head_4_00000_albedo.png" in names and not any(n.endswith((".obj", ".mtl")) for n in names)
     assert problems(validate_glb(glb)) == []
     import struct
 
     data = glb.read_bytes()
     (length,) = struct.unpack_from("<I", data, 12)  # the JSON chunk follows the 12-byte GLB header
-    mesh = json.loads(data[20:20 + length])["meshes"][0]
-    names = mesh["extras"]["targetNames"]
-    assert len(names) == 53 and "jawOpen" in names and len(mesh["primitives"][0]["targets"]) == 53
+    meshes = {m["name"]: m for m in json.loads(data[20:20 + length])["meshes"]}
+    skin = meshes["skin"]
+    assert len(skin["extras"]["targetNames"]) == 53 and len(skin["primitives"][0]["targets"]) == 53
+    # Each interior part carries the shapes that move it: jaw open moves the lower teeth, eye looks the eyes.
+    assert "jawOpen" in meshes["teeth_lower"]["extras"]["targetNames"]
+    assert any(n.startswith("eyeLook") for n in meshes["eyeball_left"]["extras"]["targetNames"])
 
 
 def test_procedural_textures_need_no_texture_models(kit_dir, tmp_path):
@@ -307,3 +311,33 @@ def test_procedural_textures_need_no_texture_models(kit_dir, tmp_path):
     albedo = read_image(tmp_path / "out" / "head_0_00000" / "head_0_00000_albedo.png")
     assert albedo.shape == (64, 128, 3) and albedo.std() > 5  # a real map, not the flat grey of textures: false
     assert json.loads((tmp_path / "out" / "run.json").read_text())["models"]["texture"].startswith("procedural")
+
+
+def test_complete_heads_by_default_and_the_recipe_switch(kit_dir, tex, tmp_path):
+    from facegen.io.obj import read_obj
+
+    recipe = write_recipe(tmp_path, tex, CROWD)
+    full, skin = tmp_path / "full", tmp_path / "skin"
+    assert run("sample", recipe, "--out", full, "--count", 1, "--no-pictures", "--src", kit_dir).exit_code == 0
+    skin_recipe = write_recipe(tmp_path, tex, CROWD + "interior: false\n", "skin.yaml")
+    assert run("sample", skin_recipe, "--out", skin, "--count", 1, "--no-pictures", "--src", kit_dir).exit_code == 0
+    a = read_obj(full / "head_4_00000" / "head_4_00000.obj")
+    b = read_obj(skin / "head_4_00000" / "head_4_00000.obj")
+    assert len(a.verts) == 26719 and len(b.verts) == 11248
+    np.testing.assert_array_equal(a.verts[:11248], b.verts)  # the same skin; the interior joins it exactly
+    groups = [name for name, _ in a.groups]
+    assert "skin" in groups and any("eyeball" in g for g in groups) and any("teeth" in g for g in groups)
+    entry = json.loads((full / "manifest.jsonl").read_text())
+    assert entry["metrics"]["interior"]["skin_residual_mm"] < 2.0
+    assert (full / "head_4_00000" / "head_4_00000_eyes.png").is_file()
+
+
+def test_interior_on_a_studio_template_is_refused(tmp_path):
+    from synthetic import tiny_trained_model
+
+    tiny_trained_model(tmp_path / "run", epochs=1)
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(f"version: 1\nmodel: {tmp_path / 'run' / 'model'}\ninterior: true\ntextures: false\n"
+                      "random: {count: 1}\n")
+    r = run("sample", recipe, "--out", tmp_path / "out", "--src", tmp_path / "no-kit")
+    assert r.exit_code == 2 and "interior" in r.output and not (tmp_path / "out").exists()

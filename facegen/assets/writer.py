@@ -22,7 +22,9 @@ import json
 import os
 import re
 import struct
+from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -178,8 +180,9 @@ def _vec_accessor(buf: _Buffer, accessors: list, data: np.ndarray, *, bounds: bo
     if bounds:
         # float(float32) is exact, and json writes the shortest repr that reads back to it, so the
         # validator's min/max check sees exactly the stored values.
-        acc["min"] = [float(x) for x in data.min(0)]
-        acc["max"] = [float(x) for x in data.max(0)]
+        cols = np.ascontiguousarray(data.T)  # reducing contiguous rows is ~25x faster than data.min(0)
+        acc["min"] = [float(x) for x in cols.min(1)]
+        acc["max"] = [float(x) for x in cols.max(1)]
     accessors.append(acc)
     return len(accessors) - 1
 
@@ -309,5 +312,359 @@ def write_asset(
     if "glb" in formats:
         files[f"{asset_id}.glb"] = glb_bytes(template, verts_mm, png, name=asset_id, morph_targets=morph_targets)
     for file_name, data in files.items():  # texture and MTL before the OBJ that refers to them
+        atomic_write_bytes(folder / file_name, data)
+    return {file_name: hashlib.sha256(files[file_name]).hexdigest() for file_name in sorted(files)}
+
+
+# --------------------------------------------------------------------------- complete heads
+#
+# A head (facegen.interior.Head, or anything with the same attributes) is ``verts`` (V, 3) mm and
+# ``components``, each with ``name``, ``material``, ``polys`` (F, 4) vertex indices into
+# ``verts`` (-1 pads), ``uvs`` (U, 2) in its material image's space (origin bottom-left) and
+# ``poly_uvs`` (F, 4). Components may share vertices (the sockets use the skin's seam vertices).
+
+ALPHA_MODES = ("OPAQUE", "MASK", "BLEND")
+
+
+@dataclass(frozen=True)
+class Material:
+    """One material of a multi-component asset.
+
+    texture_png: the base colour map (PNG bytes; RGBA for alpha) or None for a flat colour
+    base_color:  RGBA factor (multiplies the map), linear in glTF, ``Kd`` / ``d`` in the MTL
+    alpha_mode:  'OPAQUE', 'MASK' (with alpha_cutoff) or 'BLEND'
+    The map is written as ``<id>_<name>.png`` (``<id>_albedo.png`` for ``skin``).
+    """
+
+    name: str
+    texture_png: bytes | None = None
+    base_color: tuple = (1.0, 1.0, 1.0, 1.0)
+    roughness: float = ROUGHNESS
+    metallic: float = 0.0
+    alpha_mode: str = "OPAQUE"
+    alpha_cutoff: float = 0.5
+    double_sided: bool = False
+
+    def file_name(self, asset_id: str) -> str | None:
+        if self.texture_png is None:
+            return None
+        return f"{asset_id}_albedo.png" if self.name == MATERIAL else f"{asset_id}_{self.name}.png"
+
+
+def _checked_head(head, key: str = "head") -> np.ndarray:
+    try:
+        v = np.asarray(head.verts, dtype=np.float64)
+        comps = tuple(head.components)
+    except (AttributeError, TypeError, ValueError):
+        raise BadInputError("needs 'verts' (V, 3) and 'components'", key=key) from None
+    if v.ndim != 2 or v.shape[1] != 3 or not comps:
+        raise BadInputError(f"verts of shape {v.shape} and {len(comps)} components", key=key)
+    finite = np.isfinite(v).all(axis=1)
+    if not finite.all():
+        bad = np.nonzero(~finite)[0]
+        raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}",
+                            key=f"{key}.verts")
+    for c in comps:
+        if np.asarray(c.polys).max(initial=-1) >= len(v):
+            raise BadInputError(f"component '{c.name}' refers to a vertex beyond {len(v) - 1}", key=key)
+    return v
+
+
+def _checked_materials(head, materials, albedo_png) -> dict[str, Material]:
+    out: dict[str, Material] = {}
+    for i, m in enumerate(materials or ()):
+        if not isinstance(m, Material) or not _ID_RE.fullmatch(m.name) or m.name in out:
+            raise BadInputError(f"{m!r} is not a Material with a new, file-name-safe name", key=f"materials[{i}]")
+        if m.alpha_mode not in ALPHA_MODES:
+            raise BadInputError(f"alpha_mode {m.alpha_mode!r}, expected one of {list(ALPHA_MODES)}",
+                                key=f"materials[{i}]")
+        if m.texture_png is not None:
+            _checked_png(m.texture_png)
+        out[m.name] = m
+    if MATERIAL not in out and albedo_png is not None:
+        out[MATERIAL] = Material(MATERIAL, texture_png=_checked_png(albedo_png))
+    missing = sorted({c.material for c in head.components} - set(out))
+    if missing:
+        raise BadInputError(f"no material given for {missing}", key="materials")
+    return out
+
+
+def _head_layout(components: tuple) -> tuple:
+    return _per_components(_head_layout_uncached, components)
+
+
+def _head_layout_uncached(components: tuple) -> tuple:
+    """Per component: (vert_index, uv, tris) of its seam-split vertices (split_seams), cached
+    per components tuple (a model's components are shared by all its heads)."""
+    out = []
+    for c in components:
+        out.append(split_seams(SimpleNamespace(polys=c.polys, poly_uvs=c.poly_uvs, uvs=c.uvs)))
+    return tuple(out)
+
+
+def _head_obj_faces(components: tuple) -> bytes:
+    return _per_components(_head_obj_faces_uncached, components)
+
+
+def _head_obj_faces_uncached(components: tuple) -> bytes:
+    """The OBJ's ``vt`` lines, then per component ``g <name>``, ``usemtl <material>`` and its
+    ``f v/vt`` lines in polygon order (everything but the positions; cached per components)."""
+    vt = []
+    faces = []
+    offset = 0
+    for c in components:
+        uv = np.asarray(c.uvs, dtype=np.float64)
+        vt.append(("vt %.6f %.6f\n" * len(uv)) % tuple(uv.ravel().tolist()))
+        polys = np.asarray(c.polys, dtype=np.int64) + 1
+        uvs = np.asarray(c.poly_uvs, dtype=np.int64) + 1 + offset
+        n = np.where(polys[:, 3] > 0, 4, 3)
+        fmt = "".join("f %d/%d %d/%d %d/%d %d/%d\n" if k == 4 else "f %d/%d %d/%d %d/%d\n" for k in n)
+        pairs = np.stack([polys, uvs], -1).reshape(len(polys), 8)
+        flat = pairs[np.arange(8)[None, :] < 2 * n[:, None]]  # row-major: each polygon's corners in order
+        faces.append(f"g {c.name}\nusemtl {c.material}\n" + fmt % tuple(flat.tolist()))
+        offset += len(uv)
+    return ("".join(vt) + "".join(faces)).encode("ascii")
+
+
+def _head_header(asset_id: str, header_lines: Iterable[str], materials: dict[str, Material]) -> str:
+    maps = ", ".join(f"{m.name}: {m.file_name(asset_id)}" for m in materials.values() if m.texture_png is not None)
+    lines = [
+        f"facegen head asset {asset_id}",
+        "units: millimetres",
+        "axes: +y up, +z forward (the face looks toward +z), +x toward the subject's left (right-handed)",
+        "groups: one 'g' per component, 'usemtl' its material; vt in each material's image, origin bottom-left",
+        f"maps: {maps}",
+    ]
+    return "\n".join([*lines, *header_lines])
+
+
+def _mtl_head(asset_id: str, materials: dict[str, Material], used: Sequence[str]) -> bytes:
+    out = []
+    for name in used:
+        m = materials[name]
+        r, g, b, a = (float(x) for x in m.base_color)
+        out += [f"newmtl {name}", "Ka 0 0 0", f"Kd {r:.4f} {g:.4f} {b:.4f}", "Ks 0 0 0", f"d {a:.4f}",
+                "illum 1" if m.alpha_mode == "OPAQUE" else "illum 4"]
+        file = m.file_name(asset_id)
+        if file:
+            out.append(f"map_Kd {file}")
+            if m.alpha_mode != "OPAQUE":
+                out.append(f"map_d {file}")
+        out.append("")
+    return "\n".join(out).encode("utf-8")
+
+
+def head_obj_bytes(head, *, asset_id: str, materials: Sequence[Material] = (), albedo_png: bytes | None = None,
+                   header_lines: Sequence[str] = ()) -> tuple[bytes, bytes]:
+    """(OBJ bytes, MTL bytes) of a complete head: every vertex in order (mm, 6 decimals), one
+    ``g <component>`` + ``usemtl <material>`` per component, its quads and triangles as they
+    are; the MTL has one material per name used, ``map_Kd`` (and ``map_d`` for alpha) naming
+    ``<id>_<material>.png`` (``<id>_albedo.png`` for the skin). ``albedo_png`` makes the skin
+    material when ``materials`` has none named 'skin'."""
+    asset_id = _checked_id(asset_id)
+    v = _checked_head(head)
+    mats = _checked_materials(head, materials, albedo_png)
+    comps = tuple(head.components)
+    used = list(dict.fromkeys(c.material for c in comps))
+    text = "".join(f"# {line}\n" if line else "#\n" for line in _head_header(asset_id, header_lines, {
+        n: mats[n] for n in used}).splitlines())
+    text += f"mtllib {asset_id}.mtl\n"
+    text += ("v %.6f %.6f %.6f\n" * len(v)) % tuple(v.ravel().tolist())
+    return text.encode("utf-8") + _head_obj_faces(comps), _mtl_head(asset_id, mats, used)
+
+
+def _fast_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) float64 (bincount; vertices without area: +z)."""
+    fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
+    n = np.zeros_like(v)
+    idx = tris.ravel()
+    for k in range(3):
+        n[:, k] = np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v))
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(length > 1e-12, n / np.where(length > 1e-12, length, 1.0), [0.0, 0.0, 1.0])
+
+
+def _head_tris(components: tuple) -> np.ndarray:
+    return _per_components(_head_tris_uncached, components)
+
+
+def _head_tris_uncached(components: tuple) -> np.ndarray:
+    return np.concatenate([triangulate(np.asarray(c.polys)) for c in components])
+
+
+_COMPONENT_CACHE: dict = {}
+
+
+def _per_components(fn, components: tuple):
+    """fn(components), kept for the last few component tuples (a model's components are shared
+    by all its heads; unhashable stand-ins are computed every time)."""
+    try:
+        key = (fn.__name__, components)
+        hash(key)
+    except TypeError:
+        return fn(components)
+    if key not in _COMPONENT_CACHE:
+        if len(_COMPONENT_CACHE) >= 24:
+            _COMPONENT_CACHE.pop(next(iter(_COMPONENT_CACHE)))
+        _COMPONENT_CACHE[key] = fn(components)
+    return _COMPONENT_CACHE[key]
+
+
+def _checked_head_targets(n_verts: int, morph_targets) -> list[tuple[str, np.ndarray]]:
+    out, seen = [], set()
+    for i, item in enumerate(morph_targets or ()):
+        try:
+            name, delta = item
+        except (TypeError, ValueError):
+            raise BadInputError("each morph target must be a (name, delta_mm) pair", key=f"morph_targets[{i}]") from None
+        if not isinstance(name, str) or not name or name in seen:
+            raise BadInputError(f"name {name!r} is empty, not a string or repeated", key=f"morph_targets[{i}]")
+        seen.add(name)
+        d = np.asarray(delta, dtype=np.float32)
+        if d.shape != (n_verts, 3):
+            raise BadInputError(f"has shape {d.shape}, the head needs {(n_verts, 3)}", key=f"morph_targets[{i}] '{name}'")
+        if not np.isfinite(d).all():
+            raise BadInputError("has values that are not finite (NaN or inf)", key=f"morph_targets[{i}] '{name}'")
+        out.append((name, d))
+    return out
+
+
+TARGET_EPS_MM = 1e-4  # a component's morph target is written when some vertex moves more than this
+
+
+def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albedo_png: bytes | None = None,
+                   morph_targets=None) -> bytes:
+    """A glTF 2.0 binary of a complete head: a root node ``name`` with one child node and one
+    mesh per component, each a triangle primitive with its own seam-split vertices (POSITION in
+    metres with min/max, NORMAL of the unsplit whole head, TEXCOORD_0 = (u, 1 - v) of its
+    material image when the material has a map, uint16 indices) and its own material
+    (pbrMetallicRoughness, alphaMode as given, each map embedded once).
+
+    morph_targets: optional [(name, delta_mm (V, 3))] on the head's vertices; a component gets
+    the targets that move it (any vertex by more than TARGET_EPS_MM), named in its
+    mesh.extras.targetNames, weights 0. Same inputs give the same bytes.
+    """
+    v = _checked_head(head)
+    mats = _checked_materials(head, materials, albedo_png)
+    targets = _checked_head_targets(len(v), morph_targets)
+    comps = tuple(head.components)
+    layouts = _head_layout(comps)
+    normals_all = _fast_normals(v, _head_tris(comps))
+    moves = [np.einsum("ij,ij->i", d, d) > TARGET_EPS_MM**2 for _, d in targets]  # which vertices move
+
+    buf, accessors = _Buffer(), []
+    used = list(dict.fromkeys(c.material for c in comps))
+    textures, images, material_docs = [], [], []
+    for mname in used:
+        m = mats[mname]
+        pbr = {"metallicFactor": float(m.metallic), "roughnessFactor": float(m.roughness)}
+        color = [float(x) for x in m.base_color]
+        if color != [1.0, 1.0, 1.0, 1.0]:
+            pbr["baseColorFactor"] = color
+        if m.texture_png is not None:
+            images.append({"bufferView": -1, "mimeType": "image/png", "_png": m.texture_png})
+            textures.append({"sampler": 0, "source": len(images) - 1})
+            pbr["baseColorTexture"] = {"index": len(textures) - 1}
+        doc_m = {"name": mname, "pbrMetallicRoughness": pbr}
+        if m.alpha_mode != "OPAQUE":
+            doc_m["alphaMode"] = m.alpha_mode
+            if m.alpha_mode == "MASK":
+                doc_m["alphaCutoff"] = float(m.alpha_cutoff)
+        if m.double_sided:
+            doc_m["doubleSided"] = True
+        material_docs.append(doc_m)
+
+    meshes, nodes = [], [{"name": name, "children": list(range(1, len(comps) + 1))}]
+    for c, (vert_index, uv, tris) in zip(comps, layouts):
+        m = mats[c.material]
+        attributes = {
+            "POSITION": _vec_accessor(buf, accessors, v[vert_index] * MM_TO_M, bounds=True),
+            "NORMAL": _vec_accessor(buf, accessors, normals_all[vert_index], bounds=False),
+        }
+        if m.texture_png is not None:
+            attributes["TEXCOORD_0"] = _vec_accessor(buf, accessors, np.stack([uv[:, 0], 1.0 - uv[:, 1]], 1),
+                                                     bounds=False)
+        small = len(vert_index) <= 0xFFFF
+        accessors.append({
+            "bufferView": buf.add(tris.astype("<u2" if small else "<u4").tobytes(), _ELEMENT_ARRAY_BUFFER),
+            "componentType": _UINT16 if small else _UINT32,
+            "count": int(tris.size),
+            "type": "SCALAR",
+        })
+        primitive = {"attributes": attributes, "indices": len(accessors) - 1, "material": used.index(c.material),
+                     "mode": _TRIANGLES}
+        mesh = {"name": c.name, "primitives": [primitive]}
+        moving = [(tname, d) for (tname, d), mv in zip(targets, moves) if mv[vert_index].any()]
+        if moving:
+            primitive["targets"] = [{"POSITION": _vec_accessor(buf, accessors, d[vert_index] * np.float32(MM_TO_M),
+                                                               bounds=True)} for _, d in moving]
+            mesh["weights"] = [0.0] * len(moving)
+            mesh["extras"] = {"targetNames": [t for t, _ in moving]}
+        meshes.append(mesh)
+        nodes.append({"name": c.name, "mesh": len(meshes) - 1})
+    for img in images:
+        img["bufferView"] = buf.add(img.pop("_png"))
+    binary = buf.bytes()
+    doc = {
+        "asset": {"version": "2.0", "generator": "facegen"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": nodes,
+        "meshes": meshes,
+        "materials": material_docs,
+    }
+    if textures:
+        doc["textures"] = textures
+        doc["samplers"] = [{"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR,
+                            "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}]
+        doc["images"] = images
+    doc.update({"accessors": accessors, "bufferViews": buf.views, "buffers": [{"byteLength": len(binary)}]})
+    return _glb_container(doc, binary)
+
+
+def write_head_asset(
+    folder: str | os.PathLike,
+    asset_id: str,
+    head,
+    albedo_png: bytes,
+    *,
+    materials: Sequence[Material] = (),
+    header_lines: Sequence[str] = (),
+    morph_targets=None,
+    formats: Sequence[str] = FORMATS,
+) -> dict[str, str]:
+    """write_asset for a complete head (facegen.interior.complete_head): returns {file: sha256}.
+
+    Files: ``<id>.obj`` + ``<id>.mtl`` ("obj"), ``<id>.glb`` ("glb"), and every material's map
+    ``<id>_<material>.png`` (``<id>_albedo.png`` for the skin's ``albedo_png``). Everything is
+    encoded before the first write (bad input raises BadInputError naming the key and writes
+    nothing); each write is atomic, maps and MTL before the OBJ. Morph targets go into the .glb.
+    """
+    folder = Path(folder)
+    asset_id = _checked_id(asset_id)
+    formats = tuple(formats)
+    unknown = sorted(set(formats) - set(FORMATS))
+    if unknown or not formats:
+        raise BadInputError(f"unknown or no formats {unknown or list(formats)}, expected some of {list(FORMATS)}",
+                            key="formats")
+    if not folder.is_dir():
+        raise BadInputError("is not an existing folder", path=folder)
+    png = _checked_png(albedo_png)
+    _checked_head(head)
+    mats = _checked_materials(head, materials, png)
+    used = list(dict.fromkeys(c.material for c in head.components))
+    files: dict[str, bytes] = {}
+    for mname in used:
+        m = mats[mname]
+        if m.texture_png is not None:
+            files[m.file_name(asset_id)] = m.texture_png
+    mat_list = [mats[n] for n in used]
+    if "obj" in formats:
+        obj, mtl = head_obj_bytes(head, asset_id=asset_id, materials=mat_list, header_lines=header_lines)
+        files[f"{asset_id}.mtl"] = mtl
+        files[f"{asset_id}.obj"] = obj
+    if "glb" in formats:
+        files[f"{asset_id}.glb"] = head_glb_bytes(head, name=asset_id, materials=mat_list, morph_targets=morph_targets)
+    for file_name, data in files.items():  # maps and MTL before the OBJ that refers to them
         atomic_write_bytes(folder / file_name, data)
     return {file_name: hashlib.sha256(files[file_name]).hexdigest() for file_name in sorted(files)}

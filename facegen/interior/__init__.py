@@ -2,6 +2,28 @@
 eyeballs, lacrimal fluid, eye blend and occlusion, eyelashes) fitted to any skin of the
 template's topology, with procedural maps for its materials (docs/interior.md)."""
 
-from .fit import Component, Head, InteriorModel, complete_head, fit_identity, kit_head, load_interior_model
+from .fit import (
+    Component,
+    Head,
+    InteriorModel,
+    complete_head,
+    fit_identity,
+    kit_head,
+    load_interior_model,
+    penetrations,
+)
+from .textures import InteriorLook, interior_materials, sample_look
 
-__all__ = ["Component", "Head", "InteriorModel", "complete_head", "fit_identity", "kit_head", "load_interior_model"]
+__all__ = [
+    "Component",
+    "Head",
+    "InteriorLook",
+    "InteriorModel",
+    "complete_head",
+    "fit_identity",
+    "interior_materials",
+    "kit_head",
+    "load_interior_model",
+    "penetrations",
+    "sample_look",
+]

@@ -18,6 +18,10 @@ Method (docs/interior.md):
    neutral shape: a rotation and a translation (Kabsch, no scale or shear) fitted to their
    linear-model positions. Their cross-covariance is linear in ``w``, so the fit costs 100 x 9
    multiply-adds per piece, not a pass over the vertices.
+4. Collisions (``resolve=True``): each eyeball moves back along its gaze axis, and the teeth
+   with the gums and tongue move in the mid-sagittal plane (never forward), just far enough that
+   no eyelid / lip vertex is more than RESOLVE_TARGET_MM inside them (the kit's own neutral has
+   its lid margins 0.59 mm inside the sclera; decoded faces up to 2.7 mm).
 
 Everything is millimetres, template axes (+y up, +z forward, +x the subject's left).
 """
@@ -51,6 +55,13 @@ TWIN_MM = 1e-3
 # Residual carry-over: Gaussian weights exp(-(d / sigma)^2) from the seam and twin skin vertices,
 # cut at 3 sigma; per-component sigma (mm) below, None = the linear model only.
 CUTOFF_SIGMAS = 3.0
+# Collision resolution (complete_head(resolve=True)): an eyeball retreats along its gaze axis, the
+# teeth with the gums and tongue retreat backwards (-z of the upper teeth), until no eyelid / lip
+# vertex is deeper than this inside (the kit's own neutral has its lid margins 0.59 mm inside).
+RESOLVE_TARGET_MM = 0.25
+MAX_RETREAT_MM = 4.0
+RESOLVE_ITERATIONS = 12
+SHELL_SPACING_MM = 0.2  # surface sampling of the rigid pieces for the fast depth test
 
 
 @dataclass(frozen=True)
@@ -206,6 +217,9 @@ class Head:
     skin_residual_max_mm: the largest such distance
     rigid:            {component name: (R (3, 3), t (3,))}, head = neutral @ R.T + t for
                       the eyeballs and the teeth
+    retreat_mm:       {'eyelids_left' | 'eyelids_right' | 'lips': mm} how far collision
+                      resolution moved the left / right eyeball and the teeth (with gums and
+                      tongue) back; empty when not resolved
     """
 
     verts: np.ndarray
@@ -214,6 +228,7 @@ class Head:
     skin_residual_mm: float
     skin_residual_max_mm: float
     rigid: dict
+    retreat_mm: dict = field(default_factory=dict)
 
     def component(self, name: str) -> Component:
         for c in self.components:
@@ -465,8 +480,14 @@ def _kabsch(h: np.ndarray) -> np.ndarray:
     return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
 
 
-def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None) -> Head:
-    """The given skin with the kit's interior fitted to it (see the module docstring)."""
+def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None, resolve: bool = True) -> Head:
+    """The given skin with the kit's interior fitted to it (see the module docstring).
+
+    ``resolve``: move each eyeball back along its gaze axis, and the teeth with the gums and
+    tongue back along -z, just far enough that no eyelid / lip vertex is more than
+    RESOLVE_TARGET_MM inside them (``Head.retreat_mm`` says how far each went).
+    BadInputError (key 'skin_mm') for a skin of another topology or with NaN / inf.
+    """
     skin = _checked_skin(skin_mm)
     w, residual = fit_identity(model, skin, ridge=ridge)
     verts = np.empty((KIT_VERTS, 3))
@@ -484,23 +505,141 @@ def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None) 
         rigid[g.name] = (r, centroid - r @ g.centroid)
     # Twins sit on their skin vertex exactly.
     verts[model.twins] = skin[model.twin_skin]
+    retreat = _resolve(model, verts, rigid) if resolve else {}
     dist = np.linalg.norm(residual, axis=1)
     return Head(verts=verts, components=model.components, weights=w, skin_residual_mm=float(dist.mean()),
-                skin_residual_max_mm=float(dist.max()), rigid=rigid)
+                skin_residual_max_mm=float(dist.max()), rigid=rigid, retreat_mm=retreat)
+
+
+@dataclass(frozen=True, eq=False)
+class _Shell:
+    """A rigid piece's closed surface, densely sampled, in the kit's neutral frame."""
+
+    tree: cKDTree
+    points: np.ndarray
+    normals: np.ndarray  # outward
+
+    def depth(self, local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Signed depth of each point (neutral frame) along the nearest sample's outward normal
+        (> 0 inside, -inf farther than CUTOFF_NEAR_MM from the surface) and that normal."""
+        _, j = self.tree.query(local, distance_upper_bound=CUTOFF_NEAR_MM)
+        ok = j < len(self.points)
+        out = np.full(len(local), -np.inf)
+        normal = np.zeros((len(local), 3))
+        jj = j[ok]
+        out[ok] = ((self.points[jj] - local[ok]) * self.normals[jj]).sum(1)
+        normal[ok] = self.normals[jj]
+        return out, normal
+
+
+CUTOFF_NEAR_MM = 8.0
+
+
+@functools.lru_cache(maxsize=4)
+def _shells(model: InteriorModel) -> dict:
+    rng = np.random.default_rng(0)
+    out = {}
+    for g in model.rigid:
+        pts, nrm = [], []
+        for tri_idx in _bodies(model, g.name):
+            t = model.neutral[tri_idx]
+            cross = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+            area = 0.5 * np.linalg.norm(cross, axis=1)
+            n = np.maximum(1, np.ceil(area / SHELL_SPACING_MM**2)).astype(np.int64)
+            which = np.repeat(np.arange(len(t)), n)
+            r1, r2 = rng.random(len(which)), rng.random(len(which))
+            flip = r1 + r2 > 1
+            r1, r2 = np.where(flip, 1 - r1, r1), np.where(flip, 1 - r2, r2)
+            tw = t[which]
+            pts.append(tw[:, 0] + r1[:, None] * (tw[:, 1] - tw[:, 0]) + r2[:, None] * (tw[:, 2] - tw[:, 0]))
+            nrm.append((cross / np.maximum(2 * area, 1e-12)[:, None])[which])
+        p = np.concatenate(pts)
+        out[g.name] = _Shell(tree=cKDTree(p), points=p, normals=np.concatenate(nrm))
+    return out
+
+
+def _retreat_groups(model: InteriorModel):
+    """(rim, rigid pieces tested, extra vertices moved with them, allowed motion)."""
+    gums = model.component("gums_tongue").vertex_range
+    return (
+        ("eyelids_left", ("eyeball_left",), None, "eye_left"),
+        ("eyelids_right", ("eyeball_right",), None, "eye_right"),
+        ("lips", ("teeth_upper", "teeth_lower"), gums, "sagittal"),
+    )
+
+
+def _resolve(model: InteriorModel, verts: np.ndarray, rigid: dict) -> dict:
+    """Move each eyeball back along its gaze axis, and the teeth (with the gums and tongue) in
+    the mid-sagittal plane but never forward, so no rim vertex is deeper inside them than
+    RESOLVE_TARGET_MM; at most MAX_RETREAT_MM. Inequality constraints depth_i + n_i . tau <=
+    target, linearized at the nearest shell sample, solved by cyclic projection on the worst one."""
+    shells = _shells(model)
+    rim = _rim_vertices(model, 3)
+    pieces = {g.name: g for g in model.rigid}
+    out = {}
+    for rim_name, names, extra, motion in _retreat_groups(model):
+        pts = verts[rim[rim_name]]
+        if motion == "sagittal":
+            r_up = rigid["teeth_upper"][0]
+            back, side_axis = -r_up[:, 2], r_up[:, 0]
+        else:
+            side = motion.split("_")[1]
+            back, side_axis = -(rigid[f"eyeball_{side}"][0] @ model.eye_axes[side]), None
+        tau = np.zeros(3)
+        # Only points that are inside or near the surface at the start can end up inside after a
+        # move of at most MAX_RETREAT_MM; the rest are not queried again.
+        keep = {}
+        for name in names:
+            r, t = rigid[name]
+            depth, _ = shells[name].depth((pts - t) @ r)
+            keep[name] = np.nonzero(depth > -(MAX_RETREAT_MM if motion == "sagittal" else 0.0) - 0.5)[0]
+        for _ in range(RESOLVE_ITERATIONS):
+            worst, worst_n = 0.0, None
+            for name in names:
+                if not len(keep[name]):
+                    continue
+                r, t = rigid[name]
+                local = (pts[keep[name]] - (t + tau)) @ r  # head = r x0 + t  ->  x0 = r^T (head - t)
+                depth, normal = shells[name].depth(local)
+                k = int(np.argmax(depth))
+                if depth[k] > worst:
+                    worst, worst_n = float(depth[k]), r @ normal[k]
+            if worst <= RESOLVE_TARGET_MM:
+                break
+            step = worst - RESOLVE_TARGET_MM + 0.02
+            if side_axis is None:
+                tau = tau + step * back  # from below: a rim point's depth falls at most 1:1
+            else:
+                g = -worst_n + (worst_n @ side_axis) * side_axis  # the exit direction, in the sagittal plane
+                if g @ back < 0:  # never forward
+                    g = g - (g @ back) * back
+                gain = float(g @ -worst_n)
+                if gain < 0.05:
+                    g, gain = back, max(float(back @ -worst_n), 0.2)
+                tau = tau + step * g / gain
+            length = float(np.linalg.norm(tau))
+            if length > MAX_RETREAT_MM:
+                tau *= MAX_RETREAT_MM / length
+                break
+        if tau.any():
+            for name in names:
+                r, t = rigid[name]
+                verts[pieces[name].index] += tau
+                rigid[name] = (r, t + tau)
+            if extra is not None:
+                verts[extra[0] : extra[1] + 1] += tau
+        out[rim_name] = float(np.linalg.norm(tau))
+    return out
 
 
 def kit_head(model: InteriorModel, weights) -> np.ndarray:
     """(26719, 3) mm: the kit's own linear model at identity ``weights`` (100,), every vertex
-    (the reference complete_head is measured against)."""
+    (the reference complete_head is measured against). Reads the 100 identity files again on
+    first use (the model keeps only the modes it needs) and keeps them (64 MB)."""
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (kit.N_IDENTITIES,):
         raise BadInputError(f"has shape {w.shape}, expected ({kit.N_IDENTITIES},)", key="weights")
-    return _full_modes_product(model, w)
-
-
-def _full_modes_product(model: InteriorModel, w: np.ndarray) -> np.ndarray:
-    modes = _full_modes(model.folder)
-    return model.neutral + np.tensordot(w, modes, 1)
+    return model.neutral + np.tensordot(w, _full_modes(model.folder), 1)
 
 
 @functools.lru_cache(maxsize=1)
@@ -513,20 +652,20 @@ def _full_modes(folder: Path) -> np.ndarray:
 # --------------------------------------------------------------------------- collisions
 
 
-def winding_numbers(points: np.ndarray, tris_xyz: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+def winding_numbers(points: np.ndarray, tris_xyz: np.ndarray, chunk: int = 1 << 21) -> np.ndarray:
     """Generalized winding number of a closed triangle mesh at each point (van Oosterom and
     Strackee's solid angle): about 1 inside, 0 outside. points (N, 3), tris_xyz (T, 3, 3)."""
     points = np.asarray(points, dtype=np.float64)
     out = np.zeros(len(points))
     step = max(1, chunk // max(len(tris_xyz), 1))
     for s in range(0, len(points), step):
-        p = points[s : s + step, None, None, :]
-        abc = tris_xyz[None] - p  # (n, T, 3, 3)
-        a, b, c = abc[:, :, 0], abc[:, :, 1], abc[:, :, 2]
-        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-        det = np.einsum("ntk,ntk->nt", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("ntk,ntk->nt", a, b) * lc + np.einsum("ntk,ntk->nt", b, c) * la
-               + np.einsum("ntk,ntk->nt", c, a) * lb)
+        p = points[s : s + step, None, :]
+        a, b, c = (tris_xyz[None, :, k] - p for k in range(3))  # (n, T, 3)
+        la, lb, lc = (np.sqrt((x * x).sum(-1)) for x in (a, b, c))
+        bxc = np.stack([b[..., 1] * c[..., 2] - b[..., 2] * c[..., 1], b[..., 2] * c[..., 0] - b[..., 0] * c[..., 2],
+                        b[..., 0] * c[..., 1] - b[..., 1] * c[..., 0]], -1)
+        det = (a * bxc).sum(-1)
+        den = la * lb * lc + (a * b).sum(-1) * lc + (b * c).sum(-1) * la + (c * a).sum(-1) * lb
         out[s : s + step] = np.arctan2(det, den).sum(1) / (2 * np.pi)
     return out
 
@@ -586,39 +725,75 @@ def _rim_vertices(model: InteriorModel, rings: int) -> dict:
     return out
 
 
-def _closed_tris(model: InteriorModel, name: str, sclera_only: bool = False) -> np.ndarray:
+@functools.lru_cache(maxsize=4)
+def _bodies(model: InteriorModel, name: str) -> tuple[np.ndarray, ...]:
+    """Triangles (T, 3) of each closed body of a rigid piece: an eyeball's sclera (its outer
+    shell; the iris lies inside it), each tooth of a set (16 closed teeth)."""
+    from scipy.sparse.csgraph import connected_components
+
     from ..io.obj import triangulate
 
     comp = model.component(name)
     polys = comp.polys
-    if sclera_only and name in IRIS_POLYS:
+    if name in IRIS_POLYS:
         polys = polys[comp.poly_index < IRIS_POLYS[name][0]]
-    return triangulate(polys)
+    tris = triangulate(polys)
+    n = KIT_VERTS
+    edges = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]]])
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    body = label[tris[:, 0]]
+    return tuple(tris[body == k] for k in np.unique(body))
 
 
-def penetrations(model: InteriorModel, head: Head, *, rings: int = 3) -> dict:
-    """Deepest eyelid vertex inside its eyeball (the sclera, a closed mesh) and deepest lip
-    vertex inside a tooth (each tooth is closed), mm, 0 when none is inside.
+_PAIRS = (("eyelids_left", "eyelids_left", ("eyeball_left",)),
+          ("eyelids_right", "eyelids_right", ("eyeball_right",)),
+          ("lips_teeth", "lips", ("teeth_upper", "teeth_lower")))
 
-    Eyelid / lip vertices: skin vertices within ``rings`` polygon rings of the eye / mouth seam.
-    Inside: winding number > 0.5; depth: exact distance to the piece's surface.
-    Returns {'eyelids_left', 'eyelids_right', 'lips_upper_teeth', 'lips_lower_teeth'} -> mm.
+
+def penetration_depths(model: InteriorModel, verts, *, rings: int = 3) -> dict:
+    """Per rim vertex, how deep it is inside the pieces it faces (0 outside), mm; exact.
+
+    Rim vertices: skin vertices within ``rings`` polygon rings of the eye / mouth seam
+    (``eyelids_left``, ``eyelids_right``, ``lips``). Pieces: each eyeball's sclera and every
+    tooth, all closed meshes. Inside: generalized winding number > 0.5; depth: the exact
+    distance to that body's surface. Returns {pair: (vertex indices (n,), depth (n,))} for
+    eyelids_left, eyelids_right (in their eyeball) and lips_teeth (in any tooth).
     """
+    v = np.asarray(verts, dtype=np.float64)
     rim = _rim_vertices(model, rings)
-    v = head.verts
     out = {}
-    for key, verts_of, piece in (("eyelids_left", "eyelids_left", "eyeball_left"),
-                                 ("eyelids_right", "eyelids_right", "eyeball_right"),
-                                 ("lips_upper_teeth", "lips", "teeth_upper"),
-                                 ("lips_lower_teeth", "lips", "teeth_lower")):
-        tris = v[_closed_tris(model, piece, sclera_only=True)]
-        pts = v[rim[verts_of]]
-        lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
-        pts = pts[((pts >= lo) & (pts <= hi)).all(1)]
-        depth = 0.0
-        if len(pts):
-            inside = pts[winding_numbers(pts, tris) > 0.5]
-            if len(inside):
-                depth = float(point_triangle_distance(inside, tris).max())
-        out[key] = depth
+    for key, rim_name, pieces in _PAIRS:
+        idx = rim[rim_name]
+        pts = v[idx]
+        depth = np.zeros(len(idx))
+        for piece in pieces:
+            for tri_idx in _bodies(model, piece):
+                tris = v[tri_idx]
+                flat = tris.reshape(-1, 3)
+                cand = np.nonzero(((pts >= flat.min(0)) & (pts <= flat.max(0))).all(1))[0]
+                if not len(cand):
+                    continue
+                inside = cand[winding_numbers(pts[cand], tris) > 0.5]
+                if len(inside):
+                    depth[inside] = np.maximum(depth[inside], point_triangle_distance(pts[inside], tris))
+        out[key] = (idx, depth)
     return out
+
+
+def penetrations(model: InteriorModel, head, *, rings: int = 3) -> dict:
+    """Worst penetration of each pair (see :func:`penetration_depths`), mm: {pair: depth} and
+    {pair + '_excess': the largest depth beyond the same vertex's depth in the kit's neutral}
+    (the kit's own neutral has its eyelid margins 0.59 mm inside the sclera)."""
+    verts = head.verts if hasattr(head, "verts") else head
+    base = _neutral_depths(model, rings)
+    out = {}
+    for key, (idx, depth) in penetration_depths(model, verts, rings=rings).items():
+        out[key] = float(depth.max(initial=0.0))
+        out[key + "_excess"] = float(np.maximum(depth - base[key], 0.0).max(initial=0.0))
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def _neutral_depths(model: InteriorModel, rings: int) -> dict:
+    return {k: d for k, (_, d) in penetration_depths(model, model.neutral, rings=rings).items()}
