@@ -28,3 +28,36 @@ def template(kit_dir):
     from facegen.template import load_template
 
     return load_template(kit_dir)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Every .glb any test wrote must pass the Khronos glTF validator (issue: Assets): checked
+    once at the end, all files in one node process; a problem fails the run."""
+    import os
+    from pathlib import Path
+
+    factory = getattr(session.config, "_tmp_path_factory", None)
+    if factory is None or exitstatus not in (0,):
+        return
+    try:
+        base = Path(factory.getbasetemp())
+    except Exception:  # no test asked for a temporary folder
+        return
+    glbs = sorted(base.rglob("*.glb"))
+    if not glbs:
+        return
+    from facegen.assets.gltf_validator import ValidatorUnavailable, problems, validate_glbs
+
+    try:
+        reports = validate_glbs(glbs)
+    except ValidatorUnavailable as e:
+        if os.environ.get("CI"):
+            print(f"\nthe glTF validator is required in CI: {e}")
+            session.exitstatus = 1
+        return
+    bad = [(p, problems(r)) for p, r in zip(glbs, reports) if problems(r)]
+    print(f"\nKhronos glTF validator: {len(glbs)} .glb files written by the tests, {len(bad)} with problems")
+    for p, msgs in bad[:10]:
+        print(f"  {p}: {msgs[:3]}")
+    if bad:
+        session.exitstatus = 1

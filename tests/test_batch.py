@@ -66,8 +66,22 @@ def test_sample_writes_textured_assets_and_a_report(kit_dir, template, tex, tmp_
     names = sorted(p.name for p in folder.iterdir())
     assert set(names) >= {"head_4_00001.glb", "head_4_00001.mtl", "head_4_00001.obj", "head_4_00001_albedo.png",
                           "head_4_00001_eyes.png", "head_4_00001_teeth_gums.png", "head_4_00001_thumb.png"}
-    scene = trimesh.load(folder / "head_4_00001.obj", process=False, maintain_order=True)
+    # trimesh (process=False) gives back the same positions, triangles and UVs: one geometry per
+    # material, whose triangle corners (position, UV) are exactly ours.
+    from facegen.io.obj import read_obj, triangulate
+
+    ours = read_obj(folder / "head_4_00001.obj")
+    corners = np.hstack([ours.verts[triangulate(ours.polys)].reshape(-1, 3),
+                         ours.uvs[triangulate(ours.poly_uvs)].reshape(-1, 2)])
+    scene = trimesh.load(folder / "head_4_00001.obj", process=False)
     assert len(scene.geometry) >= 5  # skin, eyes, teeth and gums, sockets, lashes: one per material
+    theirs = np.concatenate([np.hstack([g.vertices[g.faces].reshape(-1, 3), g.visual.uv[g.faces].reshape(-1, 2)])
+                             for g in scene.geometry.values()])
+
+    def ordered(a):
+        return a[np.lexsort(np.round(a, 4).T[::-1])]
+
+    assert corners.shape == theirs.shape and np.abs(ordered(corners) - ordered(theirs)).max() < 1e-6
     report = json.loads((out / "report.json").read_text())
     assert report["written"] == 2 and not report["missing"] and not report["failed"]
     assert set(report["timing"]["breakdown_mean_seconds"]) >= {"decode", "texture", "write"}
