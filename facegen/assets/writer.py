@@ -128,6 +128,20 @@ def _header(asset_id: str, header_lines: Iterable[str]) -> str:
     return "\n".join([*lines, *header_lines])
 
 
+def _checked_target(folder, asset_id: str, formats, albedo_png: bytes):
+    """The checks every writer makes before encoding: (folder, id, formats, png)."""
+    folder = Path(folder)
+    asset_id = _checked_id(asset_id)
+    formats = tuple(formats)
+    unknown = sorted(set(formats) - set(FORMATS))
+    if unknown or not formats:
+        raise BadInputError(f"unknown or no formats {unknown or list(formats)}, expected some of {list(FORMATS)}",
+                            key="formats")
+    if not folder.is_dir():
+        raise BadInputError("is not an existing folder", path=folder)
+    return folder, asset_id, formats, _checked_png(albedo_png)
+
+
 def obj_asset_bytes(template, verts_mm, *, asset_id: str, header_lines: Sequence[str] = ()) -> tuple[bytes, bytes]:
     """(OBJ bytes, MTL bytes) of one face: quads, mm, atlas-image ``vt`` (u / 2, v).
 
@@ -294,16 +308,7 @@ def write_asset(
     and writes nothing; each write is atomic. The caller stages the folder (atomic_dir).
     Morph targets go into the .glb only.
     """
-    folder = Path(folder)
-    asset_id = _checked_id(asset_id)
-    formats = tuple(formats)
-    unknown = sorted(set(formats) - set(FORMATS))
-    if unknown or not formats:
-        raise BadInputError(f"unknown or no formats {unknown or list(formats)}, expected some of {list(FORMATS)}",
-                            key="formats")
-    if not folder.is_dir():
-        raise BadInputError("is not an existing folder", path=folder)
-    png = _checked_png(albedo_png)
+    folder, asset_id, formats, png = _checked_target(folder, asset_id, formats, albedo_png)
     files: dict[str, bytes] = {f"{asset_id}_albedo.png": png}
     if "obj" in formats:
         obj, mtl = obj_asset_bytes(template, verts_mm, asset_id=asset_id, header_lines=header_lines)
@@ -640,16 +645,7 @@ def write_head_asset(
     encoded before the first write (bad input raises BadInputError naming the key and writes
     nothing); each write is atomic, maps and MTL before the OBJ. Morph targets go into the .glb.
     """
-    folder = Path(folder)
-    asset_id = _checked_id(asset_id)
-    formats = tuple(formats)
-    unknown = sorted(set(formats) - set(FORMATS))
-    if unknown or not formats:
-        raise BadInputError(f"unknown or no formats {unknown or list(formats)}, expected some of {list(FORMATS)}",
-                            key="formats")
-    if not folder.is_dir():
-        raise BadInputError("is not an existing folder", path=folder)
-    png = _checked_png(albedo_png)
+    folder, asset_id, formats, png = _checked_target(folder, asset_id, formats, albedo_png)
     _checked_head(head)
     mats = _checked_materials(head, materials, png)
     used = list(dict.fromkeys(c.material for c in head.components))
