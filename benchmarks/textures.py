@@ -147,6 +147,18 @@ Random albedo atlases (both UDIM tiles of the ICT skin side by side) at 256 x 12
 
 Tone histograms (10-degree ITA bins): `tones` in the results file. Picture: docs/textures-eval.png.
 
+## Verdict
+
+Under-trained. {p.get('kimg', 0):.0f} thousand images is a few percent of what a StyleGAN needs: the
+generated maps have the training set's skin tones ({t['coverage']:.0%} of its tone bins) but not its
+layout — no lips, brows, hairline or beard where the atlas has them, a mottled texture instead —
+so the Fréchet distances are {f['generated_vs_heldout'] / max(f['floor_train_vs_heldout'], 1e-9):.0f}x and
+{c['generated_vs_heldout'] / max(c['floor_train_vs_heldout'], 1e-9):.0f}x their floors, and the maps are far from every training
+map (the memorization ratio is large for that reason, not because they are novel faces). The
+seam target is met by the seam blending, not by the network ({q['seams_raw']['ratio']:.1f} before it).
+Train it on a GPU (`facegen train texture --resume` continues this run's state if it is kept)
+before relying on it; `textures: {{source: procedural}}` is the alternative meanwhile.
+
 ## Licence
 
 {KIT_NOTICE}
@@ -181,6 +193,15 @@ On {u.get('maps', '?')} held-out maps (`--seed 1`) shrunk x8 in linear light and
 | high-frequency energy / the real map's | {u.get('hf_ratio_model', float('nan')):.2f} | {u.get('hf_ratio_bicubic', float('nan')):.2f} | 0.8 .. 1.2 |
 | one atlas, 256 x 128 -> 2048 x 1024: tiled upscaling + seam blending | {s['upscale']['median_s']:.2f} s ({s['upscale']['upscale_median_s']:.2f} + {s['upscale']['blend_median_s']:.2f}; {s['upscale']['threads']} threads) | | <= 1 s |
 
+## Verdict
+
+Both quality targets are missed: the PSNR gain over bicubic is {u.get('psnr_gain_db', float('nan')):.2f} dB (target 1 dB)
+and the high-frequency energy is {u.get('hf_ratio_model', float('nan')):.2f} of the real maps' (target 0.8-1.2). The maps'
+detail (pores, freckles) lies below the 256 x 128 input's resolution, so an L1-trained network
+can only sharpen edges a little; reaching the energy target needs the adversarial phase
+(`--gan-weight`, ESRGAN's second stage), which did not fit this session's CPU time beside the
+GAN, and would lower the PSNR. The speed target is met.
+
 ## Licence
 
 {KIT_NOTICE}
@@ -198,7 +219,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/textures.json"))
     ap.add_argument("--picture", type=Path)
     ap.add_argument("--cards", action="store_true", help="write MODEL_CARD.md in both model folders")
+    ap.add_argument("--cards-only", action="store_true", help="rewrite the cards from an existing --out file")
     args = ap.parse_args()
+    if args.cards_only:
+        result = json.loads(args.out.read_text())
+        for folder, make in ((Path(args.gan), gan_card), (Path(args.upscaler), upscaler_card)):
+            (folder / "MODEL_CARD.md").write_text(make(result, run_record(folder), folder))
+        return
 
     from facegen.template import load_template
     from facegen.texture.albedo import from_srgb8, load_albedo_set, to_srgb8
