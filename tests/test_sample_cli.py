@@ -19,7 +19,7 @@ def shipped(template):
 def test_sample_writes_heads_on_the_template(shipped, template, kit_dir, tmp_path):
     out = tmp_path / "heads"
     result = CliRunner().invoke(main, ["sample", "--count", "3", "--seed", "5", "--out", str(out), "--src", str(kit_dir),
-                                       "--no-textures", "--picture", str(tmp_path / "sheet.png")])
+                                       "--no-textures", "--no-interior", "--picture", str(tmp_path / "sheet.png")])
     assert result.exit_code == 0, result.output
     folders = sorted(p.name for p in out.iterdir() if p.is_dir() and p.name.startswith("head_"))
     assert folders == ["head_5_00000", "head_5_00001", "head_5_00002"]
