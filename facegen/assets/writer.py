@@ -76,15 +76,9 @@ def split_seams(template) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _checked_verts(template, verts_mm, key: str) -> np.ndarray:
     """(V, 3) float64 or BadInputError naming ``key``: wrong shape, NaN or inf."""
-    v = np.asarray(verts_mm, dtype=np.float64)
-    want = (template.n_verts, 3)
-    if v.shape != want:
-        raise BadInputError(f"has shape {v.shape}, the template '{template.name}' needs {want}", key=key)
-    finite = np.isfinite(v).all(axis=1)
-    if not finite.all():
-        bad = np.nonzero(~finite)[0]
-        raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}", key=key)
-    return v
+    from ..meshops.geometry import checked_points
+
+    return checked_points(verts_mm, template.n_verts, key, f"the template '{template.name}' needs")
 
 
 def _checked_id(asset_id: str) -> str:
@@ -99,8 +93,8 @@ def _checked_png(data: bytes) -> bytes:
     return bytes(data)
 
 
-def _checked_targets(template, morph_targets) -> list[tuple[str, np.ndarray]]:
-    out: list[tuple[str, np.ndarray]] = []
+def _named_targets(morph_targets):
+    """(i, name, delta) of each (name, delta_mm) pair; names must be unique non-empty strings."""
     seen: set[str] = set()
     for i, item in enumerate(morph_targets or ()):
         try:
@@ -110,8 +104,12 @@ def _checked_targets(template, morph_targets) -> list[tuple[str, np.ndarray]]:
         if not isinstance(name, str) or not name or name in seen:
             raise BadInputError(f"name {name!r} is empty, not a string or repeated", key=f"morph_targets[{i}]")
         seen.add(name)
-        out.append((name, _checked_verts(template, delta, f"morph_targets[{i}] '{name}'")))
-    return out
+        yield i, name, delta
+
+
+def _checked_targets(template, morph_targets) -> list[tuple[str, np.ndarray]]:
+    return [(name, _checked_verts(template, delta, f"morph_targets[{i}] '{name}'"))
+            for i, name, delta in _named_targets(morph_targets)]
 
 
 # --------------------------------------------------------------------------- OBJ
@@ -516,15 +514,8 @@ def _per_components(fn, components: tuple):
 
 
 def _checked_head_targets(n_verts: int, morph_targets) -> list[tuple[str, np.ndarray]]:
-    out, seen = [], set()
-    for i, item in enumerate(morph_targets or ()):
-        try:
-            name, delta = item
-        except (TypeError, ValueError):
-            raise BadInputError("each morph target must be a (name, delta_mm) pair", key=f"morph_targets[{i}]") from None
-        if not isinstance(name, str) or not name or name in seen:
-            raise BadInputError(f"name {name!r} is empty, not a string or repeated", key=f"morph_targets[{i}]")
-        seen.add(name)
+    out = []
+    for i, name, delta in _named_targets(morph_targets):
         d = np.asarray(delta, dtype=np.float32)
         if d.shape != (n_verts, 3):
             raise BadInputError(f"has shape {d.shape}, the head needs {(n_verts, 3)}", key=f"morph_targets[{i}] '{name}'")

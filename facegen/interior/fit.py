@@ -441,18 +441,9 @@ def _eye_frame(neutral, polys, comp: Component, iris_polys) -> tuple[np.ndarray,
 
 
 def _checked_skin(skin_mm, key: str = "skin_mm") -> np.ndarray:
-    try:
-        v = np.asarray(skin_mm, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise BadInputError("is not an array of numbers", key=key) from None
-    want = (kit.SKIN_VERTS, 3)
-    if v.shape != want:
-        raise BadInputError(f"has shape {v.shape}; complete heads need the ICT skin topology {want}", key=key)
-    finite = np.isfinite(v).all(axis=1)
-    if not finite.all():
-        bad = np.nonzero(~finite)[0]
-        raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}", key=key)
-    return v
+    from ..meshops.geometry import checked_points
+
+    return checked_points(skin_mm, kit.SKIN_VERTS, key, "complete heads need the ICT skin topology")
 
 
 def fit_identity(model: InteriorModel, skin_mm, *, ridge: float | None = None) -> tuple[np.ndarray, np.ndarray]:

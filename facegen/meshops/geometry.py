@@ -1,4 +1,4 @@
-"""Point-to-triangle geometry for the up-sampling matrices."""
+"""Point geometry: closest points on triangles (the up-sampling matrices) and checked point arrays."""
 
 from __future__ import annotations
 
@@ -57,3 +57,23 @@ def closest_point_barycentric(points: np.ndarray, a: np.ndarray, b: np.ndarray, 
 
 def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", x, y)
+
+
+def checked_points(values, n: int, key: str, need: str = "") -> np.ndarray:
+    """``values`` as (n, 3) float64, or BadInputError naming ``key``: not numbers, wrong shape, NaN/inf.
+
+    ``need`` says in the message what requires n points (e.g. "the template 'x'").
+    """
+    from ..errors import BadInputError
+
+    try:
+        v = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise BadInputError("is not an array of numbers", key=key) from None
+    if v.shape != (n, 3):
+        raise BadInputError(f"has shape {v.shape}, {need or 'expected'} {(n, 3)}", key=key)
+    finite = np.isfinite(v).all(axis=1)
+    if not finite.all():
+        bad = np.nonzero(~finite)[0]
+        raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}", key=key)
+    return v
