@@ -378,13 +378,22 @@ def head_preview(head, skin_colors: np.ndarray, materials) -> tuple[np.ndarray, 
     return head.verts, np.concatenate(tris), colors
 
 
+_DECODED: dict = {}
+
+
 def _decode_png(data: bytes) -> np.ndarray:
+    """Decoded PNG bytes; the interior's static maps (the same bytes for every head) decode once."""
     from .io.images import read_image
 
-    with tempfile.TemporaryDirectory(prefix="facegen-png-") as d:
-        path = Path(d) / "image.png"
-        path.write_bytes(data)
-        return read_image(path)
+    key = hashlib.sha256(data).digest()
+    if key not in _DECODED:
+        with tempfile.TemporaryDirectory(prefix="facegen-png-") as d:
+            path = Path(d) / "image.png"
+            path.write_bytes(data)
+            if len(_DECODED) > 32:
+                _DECODED.clear()
+            _DECODED[key] = read_image(path)
+    return _DECODED[key]
 
 
 def describe_seconds(t: dict) -> str:
