@@ -9,8 +9,6 @@ torch build: a different CPU may round differently).
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +22,7 @@ from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
 HEADER = "units: millimetres; axes: +y up, +z forward (the face looks down +z), +x toward the subject's left"
 NAMED_STREAM = 1_000_000  # named faces draw their albedo and resampled parts from (seed, NAMED_STREAM + i)
 THUMB_PX = 256
+ALBEDO_PNG_LEVEL = 3  # zlib level of the 2k albedo: 0.2 s here, 2.2 MB (level 6 costs twice the time for ~3 %)
 
 
 def folder_hash(folder: Path) -> str:
@@ -221,16 +220,6 @@ def flat_albedo(px: int = 64) -> np.ndarray:
     return np.full((px, 2 * px, 3), 188, np.uint8)
 
 
-def png_bytes(image: np.ndarray) -> bytes:
-    """PNG-encode (H, W, 3) uint8 through OpenImageIO (deterministic for the same pixels)."""
-    from .io.images import write_image
-
-    with tempfile.TemporaryDirectory(prefix="facegen-png-") as d:
-        path = Path(d) / "image.png"
-        write_image(path, image)
-        return path.read_bytes()
-
-
 # --- the item ---------------------------------------------------------------------------------
 
 def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictures: bool = True,
@@ -242,7 +231,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     """
     from .assets.writer import write_asset
     from .edit import edit
-    from .io.images import write_image
+    from .io.images import png_bytes
     from .render import Camera, heat_map, render, side_by_side
     from .texture.atlas import vertex_colors
 
@@ -296,12 +285,12 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                 z, verts = result.z, result.verts
         if recipe.textures.enabled:
             albedo = albedo_srgb8(models, recipe, index)
-            metrics["texture"] = {"seed": texture_source(recipe, index)[0], "index": texture_source(recipe, index)[1],
-                                  "px": int(albedo.shape[0])}
+            tex_seed, tex_index = texture_source(recipe, index)
+            metrics["texture"] = {"seed": tex_seed, "index": tex_index, "px": int(albedo.shape[0])}
         else:
             albedo = flat_albedo()
         lap("texture")
-        png = png_bytes(albedo)
+        png = png_bytes(albedo, ALBEDO_PNG_LEVEL)
         lap("png")
         header = [f"facegen {aid}: recipe item {index}, seed {recipe.seed}",
                   f"models: {', '.join(f'{k} {v}' for k, v in sorted(models.hashes.items()))}", HEADER]
@@ -333,9 +322,9 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
             thumb = side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
                                          bounds=bounds) for v in ("front", "three_quarter")], gap=0)
-            name = f"{aid}_thumb.png"
-            write_image(folder / name, thumb)
-            files[name] = hashlib.sha256((folder / name).read_bytes()).hexdigest()
+            body = png_bytes(thumb)
+            (folder / f"{aid}_thumb.png").write_bytes(body)
+            files[f"{aid}_thumb.png"] = hashlib.sha256(body).hexdigest()
             lap("pictures")
         return {"files": dict(sorted(files.items())), "metrics": metrics, "seconds": t}
     finally:
@@ -383,22 +372,11 @@ _DECODED: dict = {}
 
 def _decode_png(data: bytes) -> np.ndarray:
     """Decoded PNG bytes; the interior's static maps (the same bytes for every head) decode once."""
-    from .io.images import read_image
+    from .io.images import read_image_bytes
 
     key = hashlib.sha256(data).digest()
     if key not in _DECODED:
-        with tempfile.TemporaryDirectory(prefix="facegen-png-") as d:
-            path = Path(d) / "image.png"
-            path.write_bytes(data)
-            if len(_DECODED) > 32:
-                _DECODED.clear()
-            _DECODED[key] = read_image(path)
+        if len(_DECODED) > 32:
+            _DECODED.clear()
+        _DECODED[key] = read_image_bytes(data)
     return _DECODED[key]
-
-
-def describe_seconds(t: dict) -> str:
-    return ", ".join(f"{k} {1000 * v:.0f} ms" for k, v in t.items())
-
-
-def default_jobs() -> int:
-    return max(1, min(os.cpu_count() or 1, 2))

@@ -118,7 +118,7 @@ def report_html(report: dict) -> str:
         files = it["files"]
         links = " ".join(f"<a href='{e(aid)}/{e(n)}'>{e(n.rsplit('.', 1)[-1])}</a>" for n in files
                          if n in (f"{aid}.glb", f"{aid}.obj"))
-        cell = [f"<div class='head'>"]
+        cell = ["<div class='head'>"]
         if f"{aid}_thumb.png" in files:
             cell.append(f"<img src='{e(aid)}/{e(aid)}_thumb.png' alt='{e(aid)}'>")
         m = it["metrics"]

@@ -6,17 +6,10 @@ face i is the same whatever the count and whichever shard makes it.
 
 from __future__ import annotations
 
-import json
-import os
-from pathlib import Path
-
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from .errors import BadInputError
-from .io.atomic import atomic_path, atomic_write_bytes
-from .io.obj import obj_bytes, mtl_bytes
 
 DECODE_CHUNK = 16  # measured here: 170-216 faces/s at 16, 116-182 at 64 (larger batches fall out of cache)
 
@@ -68,31 +61,3 @@ def sample_faces(model, count: int, seed: int, *, start: int = 0, temperature: f
     end += -end % DECODE_CHUNK
     faces = decode(model, sample_latents(model, seed, range(first, end), temperature))
     return faces[start - first : start - first + count]
-
-
-def write_samples(model, template, count: int, seed: int, out: str | os.PathLike, *,
-                  temperature: float = 1.0, progress: bool = True) -> list[Path]:
-    """Write faces as ``out/face_<seed>_<i>.obj`` (+ one shared MTL) and ``out/samples.json``."""
-    out = Path(out)
-    header = (f"facegen random face, model {getattr(model, 'source', '?')}, template {template.hash}\n"
-              "units: millimetres; axes: +y up, +z forward, +x subject's left")
-    atomic_write_bytes(out / "face.mtl", mtl_bytes("skin"))
-    paths = []
-    bar = tqdm(total=count, desc="sampling faces", unit="face", disable=not progress)
-    for chunk in range(0, count, DECODE_CHUNK):
-        n = min(DECODE_CHUNK, count - chunk)
-        faces = sample_faces(model, n, seed, start=chunk, temperature=temperature)
-        for k, verts in enumerate(faces):
-            i = chunk + k
-            path = out / f"face_{seed}_{i:05d}.obj"
-            body = obj_bytes(template.polymesh(verts.astype(np.float64)), header=f"{header}\nseed {seed} index {i}",
-                             mtl_name="face.mtl", material="skin")
-            atomic_write_bytes(path, body)
-            paths.append(path)
-        bar.update(n)
-    bar.close()
-    with atomic_path(out / "samples.json") as tmp:
-        tmp.write_text(json.dumps({"model": str(getattr(model, "source", "")), "template": template.hash, "seed": seed,
-                                   "count": count, "temperature": temperature,
-                                   "files": [p.name for p in paths]}, indent=1) + "\n")
-    return paths

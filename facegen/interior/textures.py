@@ -24,8 +24,6 @@ factors, not pixels, so they cost nothing per item).
 from __future__ import annotations
 
 import functools
-import struct
-import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,7 +32,7 @@ from scipy.spatial import cKDTree
 
 from .. import kit
 from ..assets.writer import Material
-from ..errors import BadInputError
+from ..io.images import png_bytes
 from ..io.obj import triangulate
 from ..texture.atlas import closest_barycentric, rasterize
 from .fit import IRIS_POLYS, InteriorModel
@@ -454,27 +452,6 @@ def eyelashes_image(model: InteriorModel, px: int = STATIC_PX["eyelashes"]) -> n
 
 
 # --------------------------------------------------------------------------- PNG and materials
-
-
-def png_bytes(image: np.ndarray, level: int = 6) -> bytes:
-    """PNG-encode (H, W, 3 | 4) uint8 (or (H, W) grey): deterministic, 'Up' filter on every row."""
-    img = np.ascontiguousarray(image)
-    if img.dtype != np.uint8 or img.ndim not in (2, 3):
-        raise BadInputError(f"expected (H, W[, 3 | 4]) uint8, got {img.shape} {img.dtype}", key="image")
-    h, w = img.shape[:2]
-    channels = 1 if img.ndim == 2 else img.shape[2]
-    colour_type = {1: 0, 3: 2, 4: 6}[channels]
-    rows = img.reshape(h, -1)
-    up = rows.copy()
-    up[1:] = rows[1:] - rows[:-1]  # uint8 wraps mod 256, as the filter wants
-    raw = np.concatenate([np.full((h, 1), 2, np.uint8), up], 1).tobytes()
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    return b"".join([b"\x89PNG\r\n\x1a\n",
-                     chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour_type, 0, 0, 0)),
-                     chunk(b"IDAT", zlib.compress(raw, level)), chunk(b"IEND", b"")])
 
 
 @functools.lru_cache(maxsize=8)

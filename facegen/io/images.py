@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import struct
+import tempfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -56,3 +59,32 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     if data is None:
         raise BadInputError("image data could not be read", path=path)
     return np.asarray(data).reshape(spec.height, spec.width, spec.nchannels)
+
+
+def png_bytes(image: np.ndarray, level: int = 6) -> bytes:
+    """PNG-encode (H, W, 3 | 4) uint8 (or (H, W) grey): deterministic, 'Up' filter on every row."""
+    img = np.ascontiguousarray(image)
+    if img.dtype != np.uint8 or img.ndim not in (2, 3):
+        raise BadInputError(f"expected (H, W[, 3 | 4]) uint8, got {img.shape} {img.dtype}", key="image")
+    h, w = img.shape[:2]
+    channels = 1 if img.ndim == 2 else img.shape[2]
+    colour_type = {1: 0, 3: 2, 4: 6}[channels]
+    rows = img.reshape(h, -1)
+    up = rows.copy()
+    up[1:] = rows[1:] - rows[:-1]  # uint8 wraps mod 256, as the filter wants
+    raw = np.concatenate([np.full((h, 1), 2, np.uint8), up], 1).tobytes()
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    return b"".join([b"\x89PNG\r\n\x1a\n",
+                     chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, colour_type, 0, 0, 0)),
+                     chunk(b"IDAT", zlib.compress(raw, level)), chunk(b"IEND", b"")])
+
+
+def read_image_bytes(data: bytes) -> np.ndarray:
+    """Decode image file bytes (any format OpenImageIO reads) through a temporary file."""
+    with tempfile.TemporaryDirectory(prefix="facegen-img-") as d:
+        path = Path(d) / "image.png"
+        path.write_bytes(data)
+        return read_image(path)

@@ -366,10 +366,10 @@ def _seam_texels(template, tile_px: int):
     (uv_a, uv_b, flat texel index of each side), cached per (template, size)."""
     key = (template.hash, int(tile_px))
     if key not in _SEAM_TEXELS:
-        uv_a, uv_b = seam_pairs(template, samples_per_edge=1)
-        span = max(np.abs(uv_a - uv_b).max(), 1e-9)  # only to size the sampling
-        edge_px = np.abs(np.diff(uv_to_pixel(np.stack(seam_pairs(template, 2)[0][:2]), tile_px), axis=0)).max()
-        n = int(np.clip(np.ceil(4 * max(edge_px, 1.0)), 4, 64)) if span else 4
+        # Two samples per edge sit half an edge apart: the longest seam edge in texels sets the density.
+        quarter = uv_to_pixel(seam_pairs(template, samples_per_edge=2)[0].reshape(-1, 2, 2), tile_px)
+        edge_px = 2.0 * np.linalg.norm(quarter[:, 1] - quarter[:, 0], axis=1).max(initial=1.0)
+        n = int(np.clip(np.ceil(4 * edge_px), 4, 64))
         uv_a, uv_b = seam_pairs(template, samples_per_edge=n)
         w = 2 * tile_px
         idx = []
