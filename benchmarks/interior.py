@@ -195,7 +195,10 @@ def main() -> None:
         "decoded_unresolved": collisions(plain),
         "decoded_resolved": collisions(heads),
         "retreat_mm": retreat,
+        "lip_push_mm": {**stats([h.lip_push_mm for h in heads]),
+                        "share_of_heads_pushed": round(float(np.mean([h.lip_push_mm > 0 for h in heads])), 4)},
         "resolve_target_mm": fit_mod.RESOLVE_TARGET_MM, "max_retreat_mm": fit_mod.MAX_RETREAT_MM,
+        "lip_clearance_mm": fit_mod.LIP_CLEARANCE_MM,
     }
 
     # (d) cost per asset, one thread

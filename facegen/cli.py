@@ -186,6 +186,9 @@ def train():
 @click.option("--reduction", type=click.Choice(["mean", "sum"]), default="sum", show_default=True,
               help="L1 terms as the L1 norms (sums over coordinates) of eq. 2.4 and 2.6, or as means, "
                    "which makes the 1e-3 KL term 3V times as strong (docs/shape-model.md).")
+@click.option("--augment", type=click.Choice(["none", "rotate"]), default="none", show_default=True,
+              help="rotate: mix each batch face with another training face, mean + cos t (x_i - mean) + "
+                   "sin t (x_j - mean), which keeps a Gaussian shape distribution (docs/shape-model.md).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--threads", type=click.IntRange(min=0), default=0, show_default=True,
               help="CPU threads (0: all cores). Give 1 to each of two runs sharing 2 cores: OpenMP threads "
@@ -194,7 +197,7 @@ def train():
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @_user_errors
-def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, seed,
+def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, augment, seed,
                     threads, checkpoint_minutes, resume, src):
     """Train the part-based graph VAE (or the CoMA-style baseline) on a dataset.
 
@@ -212,7 +215,7 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con,
     if contrastive is None:
         contrastive = "sampled" if kind == "part" else "none"
     config = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, contrastive=contrastive, w_con=w_con,
-                         w_con_growth=w_con_growth, reduction=reduction, seed=seed, threads=threads,
+                         w_con_growth=w_con_growth, reduction=reduction, augment=augment, seed=seed, threads=threads,
                          checkpoint_minutes=checkpoint_minutes)
     final = train_shape(data, out, kind=kind, config=config, resume=resume, src=src)
     if final:

@@ -303,7 +303,8 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             materials = interior_materials(models.interior, *texture_source(recipe, index))
             morphs = head.morph_targets(models.expressions) if models.expressions is not None else None
             metrics["interior"] = {"skin_residual_mm": round(float(head.skin_residual_mm), 4),
-                                   "retreat_mm": {k: round(float(v), 4) for k, v in head.retreat_mm.items()}}
+                                   "retreat_mm": {k: round(float(v), 4) for k, v in head.retreat_mm.items()},
+                                   "lip_push_mm": round(float(head.lip_push_mm), 4)}
             lap("interior")
             files = write_head_asset(folder, aid, head, png, materials=materials, header_lines=header,
                                      morph_targets=morphs, formats=recipe.formats)

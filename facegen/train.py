@@ -31,6 +31,21 @@ from .model.losses import contrastive_locality, kl_divergence, reconstruction_l1
 from .model.partvae import ShapeModelConfig, ShapeVAE, build_model
 
 CONTRASTIVE_MODES = ("sampled", "all", "none")
+AUGMENT_MODES = ("none", "rotate")
+
+
+def rotation_mix(faces: torch.Tensor, mean_face: torch.Tensor, batch: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
+    """The "rotate" augmentation (TrainConfig.augment) for the faces of one global batch.
+
+    faces (N, V, 3) mm, all training faces; batch: indices into faces. Returns (len(batch), V, 3)
+    mm: mean + cos(t) (x_i - mean) + sin(t) (x_j - mean), j another training face drawn at random.
+    """
+    n = len(faces)
+    partner = (batch + rng.integers(1, n, size=len(batch))) % n  # never the face itself
+    theta = rng.uniform(0.0, 2.0 * np.pi, size=len(batch))
+    c = torch.from_numpy(np.cos(theta)).float()[:, None, None]
+    s = torch.from_numpy(np.sin(theta)).float()[:, None, None]
+    return mean_face + c * (faces[batch] - mean_face) + s * (faces[partner] - mean_face)
 
 
 @dataclass(frozen=True)
@@ -51,6 +66,12 @@ class TrainConfig:
     # L1 norms summed over the V x 3 coordinates (mean over the batch). The two differ only in
     # how strong the KL term is: under "sum" 1e-3 KL is 1/(3V) as strong against the L1 terms.
     reduction: str = "sum"
+    # "none": the training faces as they are (the thesis); "rotate": each face of a batch is
+    # replaced by mean + cos(t) (x_i - mean) + sin(t) (x_j - mean) with another training face j and
+    # t ~ U(0, 2 pi). Two independent draws of a Gaussian N(mean, S) mixed this way are again a draw
+    # of N(mean, S), so for Gaussian shape data (ICT's identity modes) this makes fresh faces of the
+    # training distribution from the training faces alone (docs/shape-model.md measures it).
+    augment: str = "none"
     val_fraction: float = 0.2
     seed: int = 0
     checkpoint_minutes: float = 3.0
@@ -59,6 +80,8 @@ class TrainConfig:
     def __post_init__(self):
         if self.reduction not in ("mean", "sum"):
             raise BadInputError(f"'{self.reduction}', expected 'mean' or 'sum'", key="reduction")
+        if self.augment not in AUGMENT_MODES:
+            raise BadInputError(f"'{self.augment}', expected one of {', '.join(AUGMENT_MODES)}", key="augment")
         if self.contrastive not in CONTRASTIVE_MODES:
             raise BadInputError(f"'{self.contrastive}', expected one of {', '.join(CONTRASTIVE_MODES)}", key="contrastive")
         for name in ("epochs", "batch_size"):
@@ -284,7 +307,12 @@ def train_shape(
             for group in optimizer.param_groups:
                 group["lr"] = config.lr_at(epoch, run.step)
             gen = torch.Generator().manual_seed(int(np.random.default_rng([config.seed, epoch, s, rank]).integers(2**62)))
-            x = model.normalize(train_x[mine])
+            if config.augment == "rotate":
+                # Drawn for the whole global batch, then sliced, so any world size sees the same faces.
+                mixed = rotation_mix(train_x, mean_face, batch, np.random.default_rng([config.seed, epoch, s, 7]))
+                x = model.normalize(mixed[rank::world])
+            else:
+                x = model.normalize(train_x[mine])
             loss, terms = loss_module(x, w_con, gen)
             optimizer.zero_grad(set_to_none=True)
             # Each rank's loss is a mean over its slice; DDP averages gradients over ranks.

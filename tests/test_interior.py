@@ -102,6 +102,7 @@ def test_fit_on_kit_identity(model, kit_identity):
 def test_seam_is_shared_vertices(model, skin):
     head = complete_head(model, skin)
     assert head.verts.shape == (fit_mod.KIT_VERTS, 3)
+    assert head.lip_push_mm == 0.0  # moving the teeth back was enough here
     assert np.array_equal(head.verts[: kit.SKIN_VERTS], skin)  # the skin is kept bit for bit
     seam_corners = 0
     for name in ("mouth_socket", "eye_socket_left", "eye_socket_right"):
@@ -139,6 +140,31 @@ def test_collisions_resolved(model, kit_identity):
         assert after[key] <= fit_mod.RESOLVE_TARGET_MM + 0.1, (key, after[key])
     assert set(fixed.retreat_mm) == {"eyelids_left", "eyelids_right", "lips"}
     assert all(0 <= v <= fit_mod.MAX_RETREAT_MM + 1e-9 for v in fixed.retreat_mm.values())
+
+
+def test_lips_drawn_behind_the_teeth_are_pushed_out(model, kit_identity):
+    """A lower lip drawn 6 mm back, into the lower incisors:
+    where moving the teeth back does not get them out, the lip vertices still inside are moved
+    out, only near the lips, and the seam stays shared."""
+    _, ref = kit_identity
+    skin = ref[: kit.SKIN_VERTS].copy()
+    rim = fit_mod._rim_vertices(model, 3)["lips"]
+    lower = rim[skin[rim, 1] < np.median(skin[rim, 1])]
+    skin[lower, 2] -= 6.0
+    plain = complete_head(model, skin, resolve=False)
+    assert fit_mod.penetrations(model, plain)["lips_teeth"] > 1.0
+    head = complete_head(model, skin)
+    assert head.retreat_mm["lips"] > 1.0
+    assert 0.5 < head.lip_push_mm < 6.0
+    assert fit_mod.penetrations(model, head)["lips_teeth"] <= fit_mod.RESOLVE_TARGET_MM + 0.1
+    changed = np.nonzero(np.abs(head.verts[: kit.SKIN_VERTS] - skin).max(1) > 0)[0]
+    near = np.zeros(kit.SKIN_VERTS, bool)
+    near[rim] = True
+    adj = fit_mod._skin_adjacency(model)
+    for _ in range(2):
+        near |= adj @ near > 0
+    assert len(changed) and near[changed].all()  # the lips and two rings around them, nothing else
+    assert np.array_equal(head.verts[model.twins], head.verts[model.twin_skin])
 
 
 def test_refuses_other_topology(model, skin):

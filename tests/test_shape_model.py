@@ -310,3 +310,41 @@ def test_the_fitted_prior_matches_the_training_latents_and_export_keeps_it(train
     fit_prior(refit, x[: len(ds.split(0.2)[0])])  # the export fits on the training split
     np.testing.assert_allclose(shipped.prior_scale.numpy(), refit.prior_scale.numpy(), atol=1e-6)  # kept float32
     assert read_config(tmp_path / "m")["prior"]["faces"] == len(ds.split(0.2)[0])
+
+
+def test_rotation_mix_keeps_a_gaussian_distribution():
+    from facegen.train import rotation_mix
+
+    rng = np.random.default_rng(0)
+    n, v = 400, 5
+    cov_factor = rng.normal(size=(3 * v, 3 * v))
+    mean = rng.normal(size=(v, 3)).astype(np.float32)
+    faces = torch.from_numpy((rng.normal(size=(n, 3 * v)) @ cov_factor.T).reshape(n, v, 3).astype(np.float32) + mean)
+    batch = np.arange(n)
+    mixed = rotation_mix(faces, torch.from_numpy(mean), batch, np.random.default_rng([0, 1]))
+    again = rotation_mix(faces, torch.from_numpy(mean), batch, np.random.default_rng([0, 1]))
+    assert torch.equal(mixed, again)  # from the generator alone
+    assert not torch.isclose(mixed, faces).all(dim=(1, 2)).any()  # every face is a new one
+    # Each mixed face lies in the plane of its face and one other around the mean, and two
+    # independent Gaussian draws mixed by (cos t, sin t) keep the covariance: compare it with
+    # the source faces' over many draws.
+    flat = lambda x: (x - torch.from_numpy(mean)).reshape(len(x), -1).double()  # noqa: E731
+    many = torch.cat([rotation_mix(faces, torch.from_numpy(mean), batch, np.random.default_rng([0, k]))
+                      for k in range(20)])
+    c_src, c_mix = torch.cov(flat(faces).T), torch.cov(flat(many).T)
+    assert float((c_mix - c_src).norm() / c_src.norm()) < 0.1
+    shrunk = 0.5 * (flat(faces[:-1]) + flat(faces[1:]))  # a plain average would shrink it by half
+    assert float(torch.cov(shrunk.T).norm() / c_src.norm()) < 0.7
+
+
+def test_training_with_rotation_augment_records_it(tiny, tmp_path):
+    from facegen.errors import BadInputError as Bad
+
+    ds, _ = tiny
+    out = tmp_path / "rot"
+    final = train_shape(ds.path, out, config=TrainConfig(**TINY_RECIPE, augment="rotate"), progress=False)
+    plain = json.loads((out / "metrics.jsonl").read_text().splitlines()[0])
+    assert final["val_mm"] < plain["val_mm"]  # it learns from the mixed faces
+    assert json.loads((out / "config.json").read_text())["training"]["augment"] == "rotate"
+    with pytest.raises(Bad, match="augment"):
+        TrainConfig(augment="mirror")

@@ -60,6 +60,8 @@ CUTOFF_SIGMAS = 3.0
 # vertex is deeper than this inside (the kit's own neutral has its lid margins 0.59 mm inside).
 RESOLVE_TARGET_MM = 0.25
 MAX_RETREAT_MM = 4.0
+PUSH_PASSES = 6
+LIP_CLEARANCE_MM = 0.1  # where lips are pushed out of a tooth, they end this far outside it
 RESOLVE_ITERATIONS = 12
 SHELL_SPACING_MM = 0.2  # surface sampling of the rigid pieces for the fast depth test
 
@@ -210,7 +212,8 @@ class InteriorModel:
 class Head:
     """A complete head.
 
-    verts:            (26719, 3) float64 mm; rows 0-11247 are the given skin, unchanged
+    verts:            (26719, 3) float64 mm; rows 0-11247 are the given skin, unchanged but
+                      for lips pushed out of the teeth (``lip_push_mm``)
     components:       the model's components (name, polygons, UVs, material)
     weights:          (100,) the fitted identity weights
     skin_residual_mm: mean distance between the given skin and its fit, mm
@@ -220,6 +223,8 @@ class Head:
     retreat_mm:       {'eyelids_left' | 'eyelids_right' | 'lips': mm} how far collision
                       resolution moved the left / right eyeball and the teeth (with gums and
                       tongue) back; empty when not resolved
+    lip_push_mm:      the largest move of a lip vertex out of a tooth, where moving the
+                      teeth back MAX_RETREAT_MM was not enough (0 for most heads)
     """
 
     verts: np.ndarray
@@ -229,6 +234,7 @@ class Head:
     skin_residual_max_mm: float
     rigid: dict
     retreat_mm: dict = field(default_factory=dict)
+    lip_push_mm: float = 0.0
 
     def component(self, name: str) -> Component:
         for c in self.components:
@@ -497,9 +503,10 @@ def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None, 
     # Twins sit on their skin vertex exactly.
     verts[model.twins] = skin[model.twin_skin]
     retreat = _resolve(model, verts, rigid) if resolve else {}
+    push = _push_lips_out(model, verts) if resolve else 0.0
     dist = np.linalg.norm(residual, axis=1)
     return Head(verts=verts, components=model.components, weights=w, skin_residual_mm=float(dist.mean()),
-                skin_residual_max_mm=float(dist.max()), rigid=rigid, retreat_mm=retreat)
+                skin_residual_max_mm=float(dist.max()), rigid=rigid, retreat_mm=retreat, lip_push_mm=push)
 
 
 @dataclass(frozen=True, eq=False)
@@ -661,8 +668,8 @@ def winding_numbers(points: np.ndarray, tris_xyz: np.ndarray, chunk: int = 1 << 
     return out
 
 
-def point_triangle_distance(points: np.ndarray, tris_xyz: np.ndarray) -> np.ndarray:
-    """(N,) distance from each point to the nearest of the triangles (T, 3, 3) (exact, Ericson's
+def closest_points(points: np.ndarray, tris_xyz: np.ndarray) -> np.ndarray:
+    """(N, 3) the nearest point of the triangles (T, 3, 3) to each point (exact, Ericson's
     closest-point regions), vectorized over all pairs."""
     p = np.asarray(points, dtype=np.float64)[:, None, :]
     a, b, c = (tris_xyz[None, :, k] for k in range(3))
@@ -691,7 +698,13 @@ def point_triangle_distance(points: np.ndarray, tris_xyz: np.ndarray) -> np.ndar
     closest = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, closest)
     closest = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, closest)
     closest = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, closest)
-    return np.linalg.norm(closest - p, axis=-1).min(1)
+    nearest = np.linalg.norm(closest - p, axis=-1).argmin(1)
+    return closest[np.arange(len(nearest)), nearest]
+
+
+def point_triangle_distance(points: np.ndarray, tris_xyz: np.ndarray) -> np.ndarray:
+    """(N,) distance from each point to the nearest of the triangles (T, 3, 3), exact."""
+    return np.linalg.norm(closest_points(points, tris_xyz) - np.asarray(points, dtype=np.float64), axis=1)
 
 
 @functools.lru_cache(maxsize=4)
@@ -756,20 +769,70 @@ def penetration_depths(model: InteriorModel, verts, *, rings: int = 3) -> dict:
     out = {}
     for key, rim_name, pieces in _PAIRS:
         idx = rim[rim_name]
-        pts = v[idx]
-        depth = np.zeros(len(idx))
-        for piece in pieces:
-            for tri_idx in _bodies(model, piece):
-                tris = v[tri_idx]
-                flat = tris.reshape(-1, 3)
-                cand = np.nonzero(((pts >= flat.min(0)) & (pts <= flat.max(0))).all(1))[0]
-                if not len(cand):
-                    continue
-                inside = cand[winding_numbers(pts[cand], tris) > 0.5]
-                if len(inside):
-                    depth[inside] = np.maximum(depth[inside], point_triangle_distance(pts[inside], tris))
-        out[key] = (idx, depth)
+        out[key] = (idx, _inside(model, v, v[idx], pieces)[0])
     return out
+
+
+def _inside(model: InteriorModel, v: np.ndarray, pts: np.ndarray, pieces) -> tuple[np.ndarray, np.ndarray]:
+    """For points (n, 3) and the closed bodies of ``pieces`` in the head ``v``: (depth (n,), 0
+    outside; exit (n, 3), the nearest surface point of the body each point is deepest in)."""
+    depth = np.zeros(len(pts))
+    exit_ = pts.copy()
+    for piece in pieces:
+        for tri_idx in _bodies(model, piece):
+            tris = v[tri_idx]
+            flat = tris.reshape(-1, 3)
+            cand = np.nonzero(((pts >= flat.min(0)) & (pts <= flat.max(0))).all(1))[0]
+            if not len(cand):
+                continue
+            inside = cand[winding_numbers(pts[cand], tris) > 0.5]
+            if len(inside):
+                near = closest_points(pts[inside], tris)
+                d = np.linalg.norm(near - pts[inside], axis=1)
+                deeper = d > depth[inside]
+                depth[inside[deeper]] = d[deeper]
+                exit_[inside[deeper]] = near[deeper]
+    return depth, exit_
+
+
+def _push_lips_out(model: InteriorModel, verts: np.ndarray) -> float:
+    """The last step of collision resolution, for the few heads where moving the teeth back by
+    MAX_RETREAT_MM is not enough (lips drawn far behind the fitted teeth): lip vertices still
+    deeper than RESOLVE_TARGET_MM inside a tooth (exact test) move out through the tooth's
+    nearest surface to LIP_CLEARANCE_MM outside it, their neighbours one and two rings out by
+    half and a quarter of the mean move of their moved neighbours, so the lip stays smooth.
+    Changes the skin (and the twin vertices on it) in place; returns the largest move, mm."""
+    rim = _rim_vertices(model, 3)["lips"]
+    teeth = ("teeth_upper", "teeth_lower")
+    adj = _skin_adjacency(model)
+    moved = 0.0
+    for _ in range(PUSH_PASSES):
+        pts = verts[rim]
+        depth, exit_ = _inside(model, verts, pts, teeth)
+        bad = depth > RESOLVE_TARGET_MM
+        if not bad.any():
+            break
+        out_dir = (exit_[bad] - pts[bad]) / depth[bad, None]
+        push = np.zeros((kit.SKIN_VERTS, 3))
+        push[rim[bad]] = exit_[bad] - pts[bad] + LIP_CLEARANCE_MM * out_dir
+        fixed = np.zeros(kit.SKIN_VERTS, bool)
+        fixed[rim[bad]] = True
+        for share in (0.5, 0.25):
+            count = adj @ fixed.astype(np.float64)
+            ring = (count > 0) & ~fixed
+            push[ring] = share * (adj @ push)[ring] / count[ring, None]
+            fixed |= ring
+        verts[: kit.SKIN_VERTS] += push
+        moved = max(moved, float(np.linalg.norm(push, axis=1).max()))
+    verts[model.twins] = verts[model.twin_skin]
+    return moved
+
+
+@functools.lru_cache(maxsize=4)
+def _skin_adjacency(model: InteriorModel) -> sp.csr_matrix:
+    from ..template import adjacency
+
+    return adjacency(model.components[0].polys, kit.SKIN_VERTS)
 
 
 def penetrations(model: InteriorModel, head, *, rings: int = 3) -> dict:
