@@ -45,6 +45,32 @@ def decode_throughput(model, batch: int = DECODE_CHUNK, repeats: int = 12) -> di
 
 
 
+def linear_floors(data, template, dims: int = 64, per_part: int = 8) -> dict:
+    """Validation error (mean per-vertex, mm) of the best linear models fitted on the training
+    split: one PCA of ``dims`` components on the whole face, and one PCA of ``per_part``
+    components per part on that part's vertices alone (what a decoder whose sub-latents each
+    move only their own part could at best do, if it were linear)."""
+    dataset = load_dataset(data)
+    train_idx, val_idx = dataset.split(0.2)
+    x = np.asarray(dataset.vertices[train_idx], dtype=np.float64)
+    y = np.asarray(dataset.vertices[val_idx], dtype=np.float64)
+    mean = x.mean(0)
+
+    def pca_error(ids, k):
+        a = (x[:, ids] - mean[ids]).reshape(len(x), -1)
+        b = (y[:, ids] - mean[ids]).reshape(len(y), -1)
+        vt = np.linalg.svd(a, full_matrices=False)[2][:k]
+        return np.linalg.norm((b - (b @ vt.T) @ vt).reshape(len(y), len(ids), 3), axis=2)
+
+    whole = pca_error(np.arange(x.shape[1]), dims).mean()
+    err = np.zeros((len(y), x.shape[1]))
+    for k in range(len(template.parts.names)):
+        ids = np.nonzero(template.part_ids == k)[0]
+        err[:, ids] = pca_error(ids, per_part)
+    return {"whole_pca_dims": dims, "whole_pca_val_mm": round(float(whole), 4),
+            "per_part_pca_dims": per_part, "per_part_pca_val_mm": round(float(err.mean()), 4)}
+
+
 def measure(model_path, data, template, samples: int) -> dict:
     dataset = load_dataset(data)
     model = load_shape_model(model_path, template)
@@ -62,6 +88,20 @@ def measure(model_path, data, template, samples: int) -> dict:
     }
 
 
+def _verdict(result: dict, base: dict | None) -> str:
+    """The card's verdict, from the numbers alone."""
+    r, s, d = result["recon"], result["samples"], result["decode"]
+    checks = [("validation reconstruction", f"{r['val']['mean_mm']:.3f} mm against <= 1.0", r["val"]["mean_mm"] <= 1.0),
+              ("realism ratio", f"{s['realism_ratio']:.2f} against <= 1.5", s["realism_ratio"] <= 1.5),
+              ("diversity ratio", f"{s['diversity_ratio']:.2f} against >= 0.8", s["diversity_ratio"] >= 0.8),
+              ("decoding", f"{d['faces_per_second']:.0f} faces/s against >= 200", d["faces_per_second"] >= 200),
+              ("training time", f"{result['training']['minutes']:.1f} min against <= 60", result["training"]["minutes"] <= 60)]
+    missed = [f"{name} {text}" for name, text, ok in checks if not ok]
+    if not missed:
+        return "Every target above is met."
+    return f"Missed: {'; '.join(missed)}."
+
+
 def card(result: dict, base: dict | None, template, license_text: str) -> str:
     r, s, d, t = result["recon"], result["samples"], result["decode"], result["training"]
     prior = result.get("prior")
@@ -74,14 +114,21 @@ def card(result: dict, base: dict | None, template, license_text: str) -> str:
         f"| {name} | {r['train']['parts'][name]:.3f} | {r['val']['parts'][name]:.3f} | "
         f"{result['locality'][name]['delta_in_mm']:.2f} | {result['locality'][name]['delta_out_mm']:.3f} |"
         for name in parts)
+    augment = recipe.get("augment", "none")
+    augment_row = ("`rotate`: each batch face is mean + cos t (x_i - mean) + sin t (x_j - mean) with another training "
+                   "face j, t ~ U(0, 2 pi), which keeps a Gaussian shape distribution (docs/shape-model.md measures it "
+                   "against the thesis's plain faces)") if augment == "rotate" else "none (the training faces as they are)"
+    verdict = _verdict(result, base)
+    floors = result["linear_floors"]
     baseline = ""
     if base:
         br = base["recon"]
+        base_aug = base["training"]["recipe"].get("augment", "none")
         baseline = f"""
 ## Baseline: CoMA-style global VAE, same data and budget
 
 One encoder of the same shape on the whole mesh, the same 64-dim latent and decoder, no
-contrastive term, the same recipe ({base['training']['epochs']} epochs, {base['training']['minutes']:.1f} min here).
+contrastive term, the same recipe ({base['training']['epochs']} epochs, augmentation `{base_aug}`, {base['training']['minutes']:.1f} min here).
 
 | model | train mm | validation mm | resampled sub-latent: δ_in mm | δ_out mm | δ_out / δ_in |
 |---|---|---|---|---|---|
@@ -105,8 +152,9 @@ with one Chebyshev encoder per part (8 parts x 8 dims = 64-dim latent) and one d
 | recipe | L1 + {recipe['w_kl']:g} KL + w_con x contrastive (eq. 2.6, U(-{recipe['contrastive_range']:g}, {recipe['contrastive_range']:g})), w_con {recipe['w_con']:g} x {recipe['w_con_growth']:g} per epoch; Adam {recipe['lr']:g}, x{recipe['lr_decay']:g} per epoch, {recipe['warmup_steps']}-step linear warm-up; batch {recipe['batch_size']}; {recipe['epochs']} epochs; seed {recipe['seed']} |
 | loss reduction | `{recipe.get('reduction', 'mean')}`: {"the L1 terms of eq. 2.4 and 2.6 as written, norms summed over the 3V coordinates (mean over the batch), so the 1e-3 KL is weak against them" if recipe.get('reduction') == 'sum' else "L1 terms averaged over coordinates"} |
 | contrastive term | `{recipe['contrastive']}`: {"one random part per face per step, scaled by the part count (an unbiased estimate of the sum over parts with one extra decode instead of eight; docs/shape-model.md compares it with the full sum)" if recipe['contrastive'] == 'sampled' else recipe['contrastive']} |
+| augmentation | {augment_row} |
 | sampling prior | {prior_row} |
-| training time | {t['minutes']:.1f} minutes, {t['epochs']} epochs, on this 2-core CPU ({result['cpu']}), torch {torch.__version__}, 2 threads{'; ' + result['training_note'] if result.get('training_note') else ''} |
+| training time | {t['minutes']:.1f} minutes, {t['epochs']} epochs, on this 2-core CPU ({result['cpu']}), torch {torch.__version__}, {result.get('training_threads', 2)} thread(s){'; ' + result['training_note'] if result.get('training_note') else ''} |
 | weights | `weights.safetensors`, {result['weights_mb']} MB (float16; decoded in float32) |
 
 ## Numbers (measured by `benchmarks/shape_model.py`, results in `benchmarks/results/shape_model.json`)
@@ -119,8 +167,13 @@ with one Chebyshev encoder per part (8 parts x 8 dims = 64-dim latent) and one d
 | decoding, batches of {d['batch']} | {d['faces_per_second']:.0f} faces/s | >= 200 |
 | training time | {t['minutes']:.1f} min | <= 60 min |
 
-Samples: {s['count']} faces, seed {s['seed']}. For scale: the best 64-dim linear model on this data is
-about 0.53 mm; the thesis reports 1.51 mm on its 892 scans.
+{verdict}
+
+Samples: {s['count']} faces, seed {s['seed']}. For scale: the best 64-dim linear model on this data
+(PCA of the training split) errs {floors['whole_pca_val_mm']:.2f} mm on the validation faces; the best
+linear model that, like a perfectly local decoder, rebuilds each part from its own 8 numbers alone
+errs {floors['per_part_pca_val_mm']:.2f} mm (the kit's identity modes move the whole face together); the thesis
+reports 1.51 mm on its 892 scans.
 
 Per part (mean per-vertex error, and how far the part moves when its own sub-latent is
 redrawn from N(0, 1) on 50 validation faces, inside (δ_in) and outside (δ_out) the part):
@@ -156,6 +209,7 @@ def main() -> None:
     ap.add_argument("--card")
     ap.add_argument("--grid", help="write a sample grid PNG here")
     ap.add_argument("--training-note", default="", help="what the card should say about how the run shared the machine")
+    ap.add_argument("--training-threads", type=int, default=2, help="threads the training run used")
     args = ap.parse_args()
     torch.set_num_threads(2)
     dataset = load_dataset(args.data)
@@ -163,7 +217,9 @@ def main() -> None:
     result = measure(args.model, args.data, template, args.samples)
     result["cpu"] = cpu_name()
     result["training_note"] = args.training_note
+    result["training_threads"] = args.training_threads
     result["std_mm"] = float(load_shape_model(args.model, template).std)
+    result["linear_floors"] = linear_floors(args.data, template)
     base = measure(args.baseline, args.data, template, args.samples) if args.baseline else None
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"model": result, "baseline": base}, indent=2) + "\n")
