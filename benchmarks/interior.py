@@ -100,20 +100,24 @@ def main() -> None:
 
     # (a) seam gap
     sockets = [model.component(n) for n in ("mouth_socket", "eye_socket_left", "eye_socket_right")]
-    gap = twin_gap = 0.0
+    gap = twin_gap = seam_moved = 0.0
     heads = []
     for f in faces:
         h = complete_head(model, f)
         heads.append(h)
+        skin = h.verts[: kit.SKIN_VERTS]  # the head's skin as written (the given one, but for lip pushes)
         for c in sockets:
             shared = c.polys[(c.polys >= 0) & (c.polys < kit.SKIN_VERTS)]
-            gap = max(gap, float(np.abs(h.verts[shared] - f[shared]).max()))
-        twin_gap = max(twin_gap, float(np.abs(h.verts[model.twins] - f[model.twin_skin]).max()))
+            gap = max(gap, float(np.abs(h.verts[shared] - skin[shared]).max()))
+            seam_moved = max(seam_moved, float(np.abs(h.verts[shared] - f[shared]).max()))
+        twin_gap = max(twin_gap, float(np.abs(h.verts[model.twins] - skin[model.twin_skin]).max()))
     res["a_seam"] = {
         "seam_polygons": int(len(model.seam_polys)), "seam_skin_vertices": int(len(model.seam_verts)),
         "max_gap_mm": gap, "twin_vertices": int(len(model.twins)), "twin_max_gap_mm": twin_gap,
-        "heads": len(faces), "method": "the socket polygons reference the skin's own vertices; gap = max |head - skin|"
-                                       " over their seam corners",
+        "seam_moved_by_lip_push_max_mm": round(seam_moved, 4),
+        "heads": len(faces), "method": "the socket polygons reference the skin's own vertices; gap = max |head - "
+                                       "its skin| over their seam corners and twins; seam_moved: against the "
+                                       "given skin (non-zero only where lips were pushed out of the teeth)",
     }
 
     # (b) fit quality on kit identities

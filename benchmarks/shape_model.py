@@ -185,7 +185,8 @@ redrawn from N(0, 1) on 50 validation faces, inside (δ_in) and outside (δ_out)
 ![samples](../../docs/samples.png)
 
 Reproduce: `facegen data ict --count 1000 --seed 0 --out data/ict1000` then
-`facegen train shape --data data/ict1000 --out runs/shape-ict`, and
+`facegen train shape --data data/ict1000 --out runs/shape-ict{' --augment rotate' if augment == 'rotate' else ''}` and
+`facegen train export runs/shape-ict models/shape-ict`, and
 `facegen eval recon --model models/shape-ict --data data/ict1000`.
 
 ## Licence

@@ -487,6 +487,21 @@ def _fast_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
     return np.where(length > 1e-12, n / np.where(length > 1e-12, length, 1.0), [0.0, 0.0, 1.0])
 
 
+def _head_normals(head, v: np.ndarray, comps: tuple) -> np.ndarray:
+    """_fast_normals of the whole head, but a rigid piece (a component with ``rest_normals``,
+    its normals in its own frame, and its (R, t) in ``head.rigid``; no other component uses its
+    vertices) takes those turned by R: about a third of a complete head's triangles are rigid."""
+    rigid = getattr(head, "rigid", None) or {}
+    fixed = [c for c in comps if getattr(c, "rest_normals", None) is not None and c.name in rigid]
+    if not fixed:
+        return _fast_normals(v, _head_tris(comps))
+    normals = _fast_normals(v, _head_tris(tuple(c for c in comps if c not in fixed)))
+    for c in fixed:
+        a, b = c.vertex_range
+        normals[a : b + 1] = c.rest_normals @ np.asarray(rigid[c.name][0], dtype=np.float64).T
+    return normals
+
+
 def _head_tris(components: tuple) -> np.ndarray:
     return _per_components(_head_tris_uncached, components)
 
@@ -545,7 +560,7 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
     targets = _checked_head_targets(len(v), morph_targets)
     comps = tuple(head.components)
     layouts = _head_layout(comps)
-    normals_all = _fast_normals(v, _head_tris(comps))
+    normals_all = _head_normals(head, v, comps)
     moves = [np.einsum("ij,ij->i", d, d) > TARGET_EPS_MM**2 for _, d in targets]  # which vertices move
 
     buf, accessors = _Buffer(), []

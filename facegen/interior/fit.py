@@ -138,6 +138,8 @@ class Component:
     vertex_range: (first, last) inclusive: the component's own vertices (sockets also use skin
                   vertices along the seam)
     rigid:        True for the eyeballs and the two sets of teeth
+    rest_normals: rigid pieces: (n, 3) unit vertex normals of its own vertices in the kit's
+                  neutral, which Head.rigid's R turns into the head's (the writer uses them)
     """
 
     name: str
@@ -148,6 +150,7 @@ class Component:
     poly_uvs: np.ndarray
     vertex_range: tuple[int, int]
     rigid: bool
+    rest_normals: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -299,7 +302,7 @@ def _interior_model(folder: Path) -> InteriorModel:
             raise MissingInputError("identity shape missing from the kit", path=path)
         modes[i] = read_obj_vertices(path, KIT_VERTS) * kit.CM_TO_MM - neutral
 
-    components = _components(polys, poly_uvs, uvs, folder)
+    components = _components(polys, poly_uvs, uvs, folder, neutral)
     skin_n = kit.SKIN_VERTS
 
     # Seam: polygons outside the skin that use skin vertices.
@@ -367,7 +370,10 @@ def _interior_model(folder: Path) -> InteriorModel:
     )
 
 
-def _components(polys, poly_uvs, uvs, folder) -> tuple[Component, ...]:
+def _components(polys, poly_uvs, uvs, folder, neutral) -> tuple[Component, ...]:
+    from ..assets.writer import _fast_normals
+    from ..io.obj import triangulate
+
     out = []
     for spec in SPECS:
         p0, p1 = spec.polys
@@ -394,10 +400,14 @@ def _components(polys, poly_uvs, uvs, folder) -> tuple[Component, ...]:
         uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
         local = np.full(pu.shape, -1, dtype=np.int64)
         local[corner] = inverse.ravel()
+        rest = None
+        if spec.rigid:
+            rest = _fast_normals(neutral[v0 : v1 + 1], triangulate(pp) - v0)
         out.append(Component(name=spec.name, material=spec.material, poly_index=idx, polys=pp,
-                             uvs=img[first], poly_uvs=local, vertex_range=spec.verts, rigid=spec.rigid))
+                             uvs=img[first], poly_uvs=local, vertex_range=spec.verts, rigid=spec.rigid,
+                             rest_normals=rest))
     for c in out:
-        for arr in (c.poly_index, c.polys, c.uvs, c.poly_uvs):
+        for arr in (c.poly_index, c.polys, c.uvs, c.poly_uvs) + ((c.rest_normals,) if c.rigid else ()):
             arr.flags.writeable = False
     return tuple(out)
 
