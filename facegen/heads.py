@@ -1,7 +1,8 @@
 """One asset of a recipe: latent, shape, edits, albedo, files. The per-item function of a batch run.
 
 Item i depends only on (recipe, i): its latent comes from the recipe seed and its position,
-its albedo from its own texture generator, and the computation runs on one torch thread, so
+its albedo from its own texture generator, and the computation runs on one torch thread and
+one BLAS thread (numpy's OpenBLAS rounds differently with another thread count), so
 the bytes it writes are the same in any shard, worker or order (on the same hardware and
 torch build: a different CPU may round differently).
 """
@@ -235,8 +236,11 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     from .render import Camera, heat_map, render, side_by_side
     from .texture.atlas import vertex_colors
 
+    from threadpoolctl import threadpool_limits
+
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same bits in every worker (see the module docstring)
+    blas = threadpool_limits(limits=1, user_api="blas")
     try:
         t = {}
         clock = time.perf_counter()
@@ -329,6 +333,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             lap("pictures")
         return {"files": dict(sorted(files.items())), "metrics": metrics, "seconds": t}
     finally:
+        blas.restore_original_limits()
         torch.set_num_threads(threads)
 
 

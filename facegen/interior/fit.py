@@ -190,12 +190,12 @@ class InteriorModel:
     eye_centres: dict
     eye_axes: dict
     # the fit: SVD of the skin basis (33744, 100) = U diag(s) Vt
-    basis_u: np.ndarray = field(repr=False)  # float32
+    basis_u: np.ndarray = field(repr=False)
     basis_s: np.ndarray = field(repr=False)
     basis_vt: np.ndarray = field(repr=False)
     # deformable interior vertices: linear modes and residual carry-over
     def_index: np.ndarray = field(repr=False)
-    def_modes: np.ndarray = field(repr=False)  # (100, n_def * 3) float32
+    def_modes: np.ndarray = field(repr=False)  # (100, n_def * 3)
     transfer: sp.csr_matrix = field(repr=False)  # (n_def, 11248)
     rigid: tuple[_Rigid, ...] = field(repr=False)
 
@@ -337,10 +337,7 @@ def _interior_model(folder: Path) -> InteriorModel:
         sigmas.append(np.full(len(idx), np.nan if spec.sigma_mm is None else spec.sigma_mm))
     def_index = np.concatenate(def_rows)
     sigma = np.concatenate(sigmas)
-    # The two big bases in float32: their products are memory-bound, and 1e-7 relative of a few
-    # cm is far below a micrometre.
-    def_modes = np.ascontiguousarray(modes[:, def_index].reshape(kit.N_IDENTITIES, -1), dtype=np.float32)
-    u = np.ascontiguousarray(u, dtype=np.float32)
+    def_modes = np.ascontiguousarray(modes[:, def_index].reshape(kit.N_IDENTITIES, -1))
     sources = np.unique(np.concatenate([seam_verts, twin_skin]))
     transfer = _transfer_matrix(neutral, def_index, sigma, sources, skin_n)
 
@@ -478,8 +475,8 @@ def fit_identity(model: InteriorModel, skin_mm, *, ridge: float | None = None) -
         raise BadInputError("must be a number >= 0", key="ridge")
     r = (v - model.neutral[: kit.SKIN_VERTS]).ravel()
     s = model.basis_s
-    w = model.basis_vt.T @ ((s / (s * s + lam)) * (model.basis_u.T @ r.astype(np.float32)))
-    fitted = model.basis_u @ (s * (model.basis_vt @ w)).astype(np.float32)
+    w = model.basis_vt.T @ ((s / (s * s + lam)) * (model.basis_u.T @ r))
+    fitted = model.basis_u @ (s * (model.basis_vt @ w))
     return w, (r - fitted).reshape(-1, 3)
 
 
@@ -503,7 +500,7 @@ def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None, 
     verts = np.empty((KIT_VERTS, 3))
     verts[: kit.SKIN_VERTS] = skin
     # Deformable interior: linear model + residual carried over from the seam.
-    lin = model.neutral[model.def_index] + (w.astype(np.float32) @ model.def_modes).reshape(-1, 3)
+    lin = model.neutral[model.def_index] + (w @ model.def_modes).reshape(-1, 3)
     verts[model.def_index] = lin + model.transfer @ residual
     # Rigid pieces: Kabsch from their neutral shape to their linear-model position.
     rigid = {}
