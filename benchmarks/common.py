@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import platform
 import statistics
+import time
 from pathlib import Path
 
 import numpy as np
@@ -24,3 +26,12 @@ def summary_ms(samples_ms) -> dict:
     q = np.percentile(samples_ms, [25, 75])
     return {"median_ms": round(statistics.median(samples_ms), 2), "min_ms": round(min(samples_ms), 2),
             "iqr_ms": [round(float(q[0]), 2), round(float(q[1]), 2)], "n": len(samples_ms)}
+
+
+def machine_info(threads: int, load_before, load_after, note: str) -> dict:
+    """What a timing result needs to say about where and when it was measured."""
+    import torch
+
+    return {"torch": torch.__version__, "threads": threads, "cpu": cpu_name(), "cpu_count": os.cpu_count(),
+            "loadavg_before_after": [list(load_before), list(load_after)], "note": note,
+            "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

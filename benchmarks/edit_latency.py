@@ -32,7 +32,7 @@ from facegen.edit import EditOptions, Handle, edit
 from facegen.fastedit import FastEditor
 from facegen.model import load_shape_model
 from facegen.template import load_template
-from common import cpu_name, summary_ms  # noqa: E402
+from common import machine_info, summary_ms  # noqa: E402
 
 # (landmark, displacement mm): all off the mid-plane, each mirrored (symmetric=True)
 CASES = [
@@ -125,13 +125,7 @@ def main() -> None:
         "model": str(args.model),
         "n_verts": int(model.n_verts),
         "latent_size": int(model.config.latent_size),
-        "torch": torch.__version__,
-        "threads": args.threads,
-        "cpu": cpu_name(),
-        "cpu_count": os.cpu_count(),
-        "loadavg_before_after": [list(load_before), list(load_after)],
-        "note": args.note,
-        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **machine_info(args.threads, load_before, load_after, args.note),
         "editor_build_s": round(build_s, 4),
         "results": {name: summary_ms(times[name]) for name in variants},
         "breakdown_median_ms": {name: {k.replace("_s", "_ms"): round(statistics.median(v), 2) for k, v in parts.items()}

@@ -44,7 +44,7 @@ from facegen.meshops.hierarchy import WHOLE, cache_key, cache_path, hierarchy_fo
 from facegen.model.partvae import ShapeModelConfig, build_model
 from facegen.template import _assemble, load_template, poly_parts
 from facegen.template.parts import Parts
-from common import cpu_name  # noqa: E402
+from common import machine_info  # noqa: E402
 
 LANDMARK = "mouth_corner_left"
 DISPLACEMENT = (1.5, 1.0, 2.0)
@@ -290,13 +290,7 @@ def main() -> None:
         "what": f"one eq. 2.7 edit (facegen.edit.edit, fast Adam): {args.iterations} iterations, mirrored handle "
                 f"pair at {LANDMARK} moved {list(DISPLACEMENT)} mm, its part's 8-dim sub-latent; random-weight part "
                 "VAEs on the template decimated / as is / subdivided",
-        "torch": torch.__version__,
-        "threads": args.threads,
-        "cpu": cpu_name(),
-        "cpu_count": os.cpu_count(),
-        "loadavg_before_after": [list(load_before), list(load_after)],
-        "note": args.note,
-        "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **machine_info(args.threads, load_before, load_after, args.note),
         "repeats": args.repeats,
         "sizes": rows,
         "scaling": scaling(rows),
