@@ -721,11 +721,8 @@ def point_triangle_distance(points: np.ndarray, tris_xyz: np.ndarray) -> np.ndar
 def _rim_vertices(model: InteriorModel, rings: int) -> dict:
     """Skin vertices within ``rings`` polygon rings of each opening's seam:
     {'eyelids_left', 'eyelids_right', 'lips'} -> (n,) int64."""
-    from ..template import adjacency
-
     skin_n = kit.SKIN_VERTS
-    skin = model.components[0]
-    adj = adjacency(skin.polys, skin_n)
+    adj = _skin_adjacency(model)
     out = {}
     for name, comps in (("eyelids_left", ("eye_socket_left",)), ("eyelids_right", ("eye_socket_right",)),
                         ("lips", ("mouth_socket",))):
