@@ -9,6 +9,7 @@ torch build: a different CPU may round differently).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import time
 from dataclasses import dataclass, field
@@ -236,11 +237,9 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     from .render import Camera, heat_map, render, side_by_side
     from .texture.atlas import vertex_colors
 
-    from threadpoolctl import threadpool_limits
-
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same bits in every worker (see the module docstring)
-    blas = threadpool_limits(limits=1, user_api="blas")
+    blas = _blas_controller().limit(limits=1, user_api="blas")
     try:
         t = {}
         clock = time.perf_counter()
@@ -335,6 +334,15 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     finally:
         blas.restore_original_limits()
         torch.set_num_threads(threads)
+
+
+@functools.lru_cache(maxsize=1)
+def _blas_controller():
+    """threadpoolctl's view of the loaded BLAS libraries, found once per process (finding them
+    costs more than setting their thread count)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
 
 
 def head_preview(head, skin_colors: np.ndarray, materials) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
