@@ -167,6 +167,28 @@ def test_lips_drawn_behind_the_teeth_are_pushed_out(model, kit_identity):
     assert np.array_equal(head.verts[model.twins], head.verts[model.twin_skin])
 
 
+def test_lip_screen_changes_nothing(model, kit_identity, monkeypatch):
+    """The exact lip test looks only at lips the shells put near a tooth: on lips drawn 1-3 mm
+    back into the teeth (the teeth retreat, a few lip vertices stay near them) the result is
+    the same as testing every lip vertex."""
+    _, ref = kit_identity
+    rim = fit_mod._rim_vertices(model, 3)["lips"]
+    screened, full = [], []
+    for back in (1.0, 2.0, 3.0):
+        skin = ref[: kit.SKIN_VERTS].copy()
+        skin[rim, 2] -= back
+        screened.append(complete_head(model, skin))
+    real = fit_mod._push_lips_out
+    monkeypatch.setattr(fit_mod, "_push_lips_out", lambda m, v, near=None: real(m, v, None))
+    for back in (1.0, 2.0, 3.0):
+        skin = ref[: kit.SKIN_VERTS].copy()
+        skin[rim, 2] -= back
+        full.append(complete_head(model, skin))
+    assert any(h.retreat_mm["lips"] > 0.5 for h in full)
+    for a, b in zip(screened, full):
+        assert np.array_equal(a.verts, b.verts) and a.lip_push_mm == b.lip_push_mm
+
+
 def test_refuses_other_topology(model, skin):
     with pytest.raises(BadInputError) as err:
         complete_head(model, skin[:-1])

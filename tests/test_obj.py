@@ -105,3 +105,18 @@ def test_failed_write_leaves_nothing(tmp_path):
     with pytest.raises(WriteError):
         write_obj(blocker / "head.obj", _mixed_mesh())
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_fixed_lines_writes_what_percent_formatting_writes():
+    from facegen.io.obj import fixed_lines
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-7, 1e-2, 1.0, 150.0, 2e4, 3e6, 5e12):
+        a = rng.normal(0.0, scale, (500, 3))
+        a[:4] = [[0.0, -0.0, 1e-7], [-1e-7, 999.25, -1000.0], [5.0, -5.0, 0.5], [1e5, -99999.5, 7.0]]
+        want = ("v %.6f %.6f %.6f\n" * len(a)) % tuple(a.ravel().tolist())
+        assert fixed_lines("v", a).decode("ascii") == want, scale
+    uv = rng.random((50, 2))
+    assert fixed_lines("vt", uv).decode("ascii") == ("vt %.6f %.6f\n" * 50) % tuple(uv.ravel().tolist())
+    assert fixed_lines("v", np.zeros((0, 3))) == b""
+    assert fixed_lines("v", np.array([[1e300, 0.0, 1.0]])) == b"v %.6f 0.000000 1.000000\n" % 1e300

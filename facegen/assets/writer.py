@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import BadInputError
 from ..io.atomic import atomic_write_bytes
-from ..io.obj import PolyMesh, mtl_bytes, obj_bytes, triangulate
+from ..io.obj import PolyMesh, fixed_lines, mtl_bytes, obj_bytes, triangulate
 from ..render import vertex_normals
 
 MATERIAL = "skin"
@@ -417,7 +417,7 @@ def _head_obj_faces_uncached(components: tuple) -> bytes:
     offset = 0
     for c in components:
         uv = np.asarray(c.uvs, dtype=np.float64)
-        vt.append(("vt %.6f %.6f\n" * len(uv)) % tuple(uv.ravel().tolist()))
+        vt.append(fixed_lines("vt", uv).decode("ascii"))
         polys = np.asarray(c.polys, dtype=np.int64) + 1
         uvs = np.asarray(c.poly_uvs, dtype=np.int64) + 1 + offset
         n = np.where(polys[:, 3] > 0, 4, 3)
@@ -472,8 +472,7 @@ def head_obj_bytes(head, *, asset_id: str, materials: Sequence[Material] = (), a
     text = "".join(f"# {line}\n" if line else "#\n" for line in _head_header(asset_id, header_lines, {
         n: mats[n] for n in used}).splitlines())
     text += f"mtllib {asset_id}.mtl\n"
-    text += ("v %.6f %.6f %.6f\n" * len(v)) % tuple(v.ravel().tolist())
-    return text.encode("utf-8") + _head_obj_faces(comps), _mtl_head(asset_id, mats, used)
+    return text.encode("utf-8") + fixed_lines("v", v) + _head_obj_faces(comps), _mtl_head(asset_id, mats, used)
 
 
 def _fast_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:

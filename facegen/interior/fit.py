@@ -63,6 +63,10 @@ MAX_RETREAT_MM = 4.0
 PUSH_PASSES = 6
 LIP_CLEARANCE_MM = 0.1  # where lips are pushed out of a tooth, they end this far outside it
 RESOLVE_ITERATIONS = 12
+# The lip push's exact inside test looks only at lip vertices whose shell depth is above
+# RESOLVE_TARGET_MM - LIP_SCREEN_MM: over 200 decoded heads the shell depth was at most 0.023 mm
+# below the exact depth of a vertex inside a tooth, so the rest cannot be deeper than the target.
+LIP_SCREEN_MM = 0.25
 SHELL_SPACING_MM = 0.2  # surface sampling of the rigid pieces for the fast depth test
 
 
@@ -190,12 +194,12 @@ class InteriorModel:
     eye_centres: dict
     eye_axes: dict
     # the fit: SVD of the skin basis (33744, 100) = U diag(s) Vt
-    basis_u: np.ndarray = field(repr=False)
+    basis_u: np.ndarray = field(repr=False)  # float32
     basis_s: np.ndarray = field(repr=False)
     basis_vt: np.ndarray = field(repr=False)
     # deformable interior vertices: linear modes and residual carry-over
     def_index: np.ndarray = field(repr=False)
-    def_modes: np.ndarray = field(repr=False)  # (100, n_def * 3)
+    def_modes: np.ndarray = field(repr=False)  # (100, n_def * 3) float32
     transfer: sp.csr_matrix = field(repr=False)  # (n_def, 11248)
     rigid: tuple[_Rigid, ...] = field(repr=False)
 
@@ -337,7 +341,10 @@ def _interior_model(folder: Path) -> InteriorModel:
         sigmas.append(np.full(len(idx), np.nan if spec.sigma_mm is None else spec.sigma_mm))
     def_index = np.concatenate(def_rows)
     sigma = np.concatenate(sigmas)
-    def_modes = np.ascontiguousarray(modes[:, def_index].reshape(kit.N_IDENTITIES, -1))
+    # The two big bases in float32: their products are memory-bound, and 1e-7 relative of a few
+    # cm is far below a micrometre.
+    def_modes = np.ascontiguousarray(modes[:, def_index].reshape(kit.N_IDENTITIES, -1), dtype=np.float32)
+    u = np.ascontiguousarray(u, dtype=np.float32)
     sources = np.unique(np.concatenate([seam_verts, twin_skin]))
     transfer = _transfer_matrix(neutral, def_index, sigma, sources, skin_n)
 
@@ -475,8 +482,8 @@ def fit_identity(model: InteriorModel, skin_mm, *, ridge: float | None = None) -
         raise BadInputError("must be a number >= 0", key="ridge")
     r = (v - model.neutral[: kit.SKIN_VERTS]).ravel()
     s = model.basis_s
-    w = model.basis_vt.T @ ((s / (s * s + lam)) * (model.basis_u.T @ r))
-    fitted = model.basis_u @ (s * (model.basis_vt @ w))
+    w = model.basis_vt.T @ ((s / (s * s + lam)) * (model.basis_u.T @ r.astype(np.float32)))
+    fitted = model.basis_u @ (s * (model.basis_vt @ w)).astype(np.float32)
     return w, (r - fitted).reshape(-1, 3)
 
 
@@ -500,7 +507,7 @@ def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None, 
     verts = np.empty((KIT_VERTS, 3))
     verts[: kit.SKIN_VERTS] = skin
     # Deformable interior: linear model + residual carried over from the seam.
-    lin = model.neutral[model.def_index] + (w @ model.def_modes).reshape(-1, 3)
+    lin = model.neutral[model.def_index] + (w.astype(np.float32) @ model.def_modes).reshape(-1, 3)
     verts[model.def_index] = lin + model.transfer @ residual
     # Rigid pieces: Kabsch from their neutral shape to their linear-model position.
     rigid = {}
@@ -512,8 +519,8 @@ def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None, 
         rigid[g.name] = (r, centroid - r @ g.centroid)
     # Twins sit on their skin vertex exactly.
     verts[model.twins] = skin[model.twin_skin]
-    retreat = _resolve(model, verts, rigid) if resolve else {}
-    push = _push_lips_out(model, verts) if resolve else 0.0
+    retreat, near_lips = _resolve(model, verts, rigid) if resolve else ({}, None)
+    push = _push_lips_out(model, verts, near_lips) if resolve else 0.0
     dist = np.linalg.norm(residual, axis=1)
     return Head(verts=verts, components=model.components, weights=w, skin_residual_mm=float(dist.mean()),
                 skin_residual_max_mm=float(dist.max()), rigid=rigid, retreat_mm=retreat, lip_push_mm=push)
@@ -562,7 +569,10 @@ def _shells(model: InteriorModel) -> dict:
             pts.append(tw[:, 0] + r1[:, None] * (tw[:, 1] - tw[:, 0]) + r2[:, None] * (tw[:, 2] - tw[:, 0]))
             nrm.append((cross / np.maximum(2 * area, 1e-12)[:, None])[which])
         p = np.concatenate(pts)
-        out[g.name] = _Shell(tree=cKDTree(p), points=p, normals=np.concatenate(nrm))
+        # Big sliding-midpoint leaves: 1.5-2.5x faster queries than the default tree on these
+        # dense surface samples (lips facing the concave dental arch visit many leaves).
+        tree = cKDTree(p, leafsize=64, balanced_tree=False, compact_nodes=False)
+        out[g.name] = _Shell(tree=tree, points=p, normals=np.concatenate(nrm))
     return out
 
 
@@ -576,15 +586,20 @@ def _retreat_groups(model: InteriorModel):
     )
 
 
-def _resolve(model: InteriorModel, verts: np.ndarray, rigid: dict) -> dict:
+def _resolve(model: InteriorModel, verts: np.ndarray, rigid: dict) -> tuple[dict, np.ndarray | None]:
     """Move each eyeball back along its gaze axis, and the teeth (with the gums and tongue) in
     the mid-sagittal plane but never forward, so no rim vertex is deeper inside them than
     RESOLVE_TARGET_MM; at most MAX_RETREAT_MM. Inequality constraints depth_i + n_i . tau <=
-    target, linearized at the nearest shell sample, solved by cyclic projection on the worst one."""
+    target, linearized at the nearest shell sample, solved by cyclic projection on the worst one.
+
+    Returns ({rim: retreat mm}, the positions in the lip rim whose shell depth at the teeth's
+    final place is above RESOLVE_TARGET_MM - LIP_SCREEN_MM, or None where that place was not
+    measured): the only lip vertices _push_lips_out's exact test has to look at."""
     shells = _shells(model)
     rim = _rim_vertices(model, 3)
     pieces = {g.name: g for g in model.rigid}
     out = {}
+    near_lips = None
     for rim_name, names, extra, motion in _retreat_groups(model):
         pts = verts[rim[rim_name]]
         if motion == "sagittal":
@@ -601,14 +616,17 @@ def _resolve(model: InteriorModel, verts: np.ndarray, rigid: dict) -> dict:
             r, t = rigid[name]
             depth, _ = shells[name].depth((pts - t) @ r)
             keep[name] = np.nonzero(depth > -(MAX_RETREAT_MM if motion == "sagittal" else 0.0) - 0.5)[0]
+        measured = None  # (tau, {piece: depth of its kept points}) of the last query
         for _ in range(RESOLVE_ITERATIONS):
             worst, worst_n = 0.0, None
+            measured = (tau.copy(), {})
             for name in names:
                 if not len(keep[name]):
                     continue
                 r, t = rigid[name]
                 local = (pts[keep[name]] - (t + tau)) @ r  # head = r x0 + t  ->  x0 = r^T (head - t)
                 depth, normal = shells[name].depth(local)
+                measured[1][name] = depth
                 k = int(np.argmax(depth))
                 if depth[k] > worst:
                     worst, worst_n = float(depth[k]), r @ normal[k]
@@ -637,7 +655,10 @@ def _resolve(model: InteriorModel, verts: np.ndarray, rigid: dict) -> dict:
             if extra is not None:
                 verts[extra[0] : extra[1] + 1] += tau
         out[rim_name] = float(np.linalg.norm(tau))
-    return out
+        if rim_name == "lips" and measured is not None and np.array_equal(measured[0], tau):
+            near = [keep[name][depth > RESOLVE_TARGET_MM - LIP_SCREEN_MM] for name, depth in measured[1].items()]
+            near_lips = np.unique(np.concatenate(near)) if near else np.zeros(0, np.int64)
+    return out, near_lips
 
 
 def kit_head(model: InteriorModel, weights) -> np.ndarray:
@@ -802,20 +823,28 @@ def _inside(model: InteriorModel, v: np.ndarray, pts: np.ndarray, pieces) -> tup
     return depth, exit_
 
 
-def _push_lips_out(model: InteriorModel, verts: np.ndarray) -> float:
+def _push_lips_out(model: InteriorModel, verts: np.ndarray, near: np.ndarray | None = None) -> float:
     """The last step of collision resolution, for the few heads where moving the teeth back by
     MAX_RETREAT_MM is not enough (lips drawn far behind the fitted teeth): lip vertices still
     deeper than RESOLVE_TARGET_MM inside a tooth (exact test) move out through the tooth's
     nearest surface to LIP_CLEARANCE_MM outside it, their neighbours one and two rings out by
     half and a quarter of the mean move of their moved neighbours, so the lip stays smooth.
-    Changes the skin (and the twin vertices on it) in place; returns the largest move, mm."""
+    Changes the skin (and the twin vertices on it) in place; returns the largest move, mm.
+
+    ``near``: positions in the lip rim that can be inside at all (from _resolve's shell depths);
+    the first pass tests only those, the later ones (after a push) every lip vertex."""
     rim = _rim_vertices(model, 3)["lips"]
     teeth = ("teeth_upper", "teeth_lower")
     adj = _skin_adjacency(model)
     moved = 0.0
-    for _ in range(PUSH_PASSES):
+    for step in range(PUSH_PASSES):
         pts = verts[rim]
-        depth, exit_ = _inside(model, verts, pts, teeth)
+        if step == 0 and near is not None:
+            depth, exit_ = np.zeros(len(rim)), pts.copy()
+            if len(near):
+                depth[near], exit_[near] = _inside(model, verts, pts[near], teeth)
+        else:
+            depth, exit_ = _inside(model, verts, pts, teeth)
         bad = depth > RESOLVE_TARGET_MM
         if not bad.any():
             break

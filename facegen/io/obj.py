@@ -164,6 +164,52 @@ def _parse_floats(rows: list[str], width: int, path: Path, tag: str) -> np.ndarr
         raise BadInputError(f"a '{tag}' line does not hold {width} numbers", path=path) from None
 
 
+def _words(chars: list[str]) -> np.ndarray:
+    """Little-endian uint32 words of 4-character strings: a digit table one gather reads."""
+    return np.frombuffer("".join(chars).encode("ascii"), dtype="<u4").copy()
+
+
+# A number of 0-999.999999 is 12 characters, three words: " -dd", "d.dd", "dddd"; sign and
+# leading zeros are dropped afterwards.
+_W_HEAD = _words([f" -{i:02d}" for i in range(100)])  # whole // 10
+_W_MID = _words([f"{i // 100}.{i % 100:02d}" for i in range(1000)])  # (whole % 10, frac // 10^4)
+_W_TAIL = _words([f"{i:04d}" for i in range(10000)])  # frac % 10^4
+
+
+def fixed_lines(tag: str, values: np.ndarray) -> bytes:
+    """``"<tag> %.6f %.6f ...\n"`` for every row of ``values`` (N, k), from digit tables with
+    numpy: several times faster than Python's % formatting, which was the largest single cost
+    of writing a complete head (80k numbers). The digits are those of ``rint(|x| * 1e6)``: the
+    same text as % formatting except where |x| * 1e6 lies within a rounding error of a half;
+    the sign follows ``signbit`` as % does ("-0.000000"). Values of 1000 and more (or not
+    finite) go through % formatting."""
+    a = np.asarray(values, dtype=np.float64)
+    if a.ndim != 2:
+        raise ValueError(f"fixed_lines needs a 2-d array, got shape {a.shape}")
+    n, k = a.shape
+    if n == 0 or k == 0:
+        return b""
+    q = np.rint(np.abs(a) * 1e6)
+    if not np.isfinite(q).all() or q.max() >= 1e9:
+        return ((tag + " %.6f" * k + "\n") * n % tuple(a.ravel().tolist())).encode("ascii")
+    whole, frac = np.divmod(q.astype(np.int64), 1_000_000)
+    words = np.empty((n, k, 3), dtype="<u4")
+    words[..., 0] = _W_HEAD[whole // 10]
+    words[..., 1] = _W_MID[(whole % 10) * 100 + frac // 10_000]
+    words[..., 2] = _W_TAIL[frac % 10_000]
+    pre = len(tag)
+    line = np.empty((n, pre + 12 * k + 1), dtype=np.uint8)
+    line[:, :pre] = np.frombuffer(tag.encode("ascii"), dtype=np.uint8)
+    line[:, pre:-1] = words.view(np.uint8).reshape(n, 12 * k)
+    line[:, -1] = ord("\n")
+    keep = np.ones(line.shape, dtype=bool)
+    fields = keep[:, pre:-1].reshape(n, k, 12)
+    fields[..., 1] = np.signbit(a)
+    fields[..., 2] = whole >= 100
+    fields[..., 3] = whole >= 10
+    return line[keep].tobytes()
+
+
 def obj_bytes(mesh: PolyMesh, *, header: str = "", mtl_name: str | None = None, material: str | None = None) -> bytes:
     """Serialize a mesh to OBJ text (1-based, ``f v/vt`` when UVs are present).
 
@@ -174,9 +220,9 @@ def obj_bytes(mesh: PolyMesh, *, header: str = "", mtl_name: str | None = None, 
         buf.write(f"# {line}\n" if line else "#\n")
     if mtl_name:
         buf.write(f"mtllib {mtl_name}\n")
-    np.savetxt(buf, mesh.verts, fmt="v %.6f %.6f %.6f")
+    buf.write(fixed_lines("v", mesh.verts).decode("ascii"))
     if mesh.uvs is not None:
-        np.savetxt(buf, mesh.uvs, fmt="vt %.6f %.6f")
+        buf.write(fixed_lines("vt", mesh.uvs).decode("ascii"))
     group_starts = dict((first, name) for name, first in mesh.groups)
     if material and not group_starts:
         buf.write(f"usemtl {material}\n")
