@@ -116,7 +116,7 @@ def test_fixed_lines_writes_what_percent_formatting_writes():
         a[:4] = [[0.0, -0.0, 1e-7], [-1e-7, 999.25, -1000.0], [5.0, -5.0, 0.5], [1e5, -99999.5, 7.0]]
         want = ("v %.6f %.6f %.6f\n" * len(a)) % tuple(a.ravel().tolist())
         assert fixed_lines("v", a).decode("ascii") == want, scale
-    uv = rng.random((50, 2))
-    assert fixed_lines("vt", uv).decode("ascii") == ("vt %.6f %.6f\n" * 50) % tuple(uv.ravel().tolist())
+    uv = np.round(rng.random((5000, 2)), 6) * 0.5  # halved 6-decimal UVs: ties at the 7th decimal
+    assert fixed_lines("vt", uv).decode("ascii") == ("vt %.6f %.6f\n" * 5000) % tuple(uv.ravel().tolist())
     assert fixed_lines("v", np.zeros((0, 3))) == b""
     assert fixed_lines("v", np.array([[1e300, 0.0, 1.0]])) == b"v %.6f 0.000000 1.000000\n" % 1e300

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import BadInputError
 from ..io.atomic import atomic_write_bytes
-from ..io.obj import PolyMesh, fixed_lines, mtl_bytes, obj_bytes, triangulate
+from ..io.obj import PolyMesh, face_lines, fixed_lines, mtl_bytes, obj_bytes, triangulate
 from ..render import vertex_normals
 
 MATERIAL = "skin"
@@ -418,13 +418,8 @@ def _head_obj_faces_uncached(components: tuple) -> bytes:
     for c in components:
         uv = np.asarray(c.uvs, dtype=np.float64)
         vt.append(fixed_lines("vt", uv).decode("ascii"))
-        polys = np.asarray(c.polys, dtype=np.int64) + 1
-        uvs = np.asarray(c.poly_uvs, dtype=np.int64) + 1 + offset
-        n = np.where(polys[:, 3] > 0, 4, 3)
-        fmt = "".join("f %d/%d %d/%d %d/%d %d/%d\n" if k == 4 else "f %d/%d %d/%d %d/%d\n" for k in n)
-        pairs = np.stack([polys, uvs], -1).reshape(len(polys), 8)
-        flat = pairs[np.arange(8)[None, :] < 2 * n[:, None]]  # row-major: each polygon's corners in order
-        faces.append(f"g {c.name}\nusemtl {c.material}\n" + fmt % tuple(flat.tolist()))
+        uvs = np.where(np.asarray(c.poly_uvs) >= 0, np.asarray(c.poly_uvs, dtype=np.int64) + offset, -1)
+        faces.append(face_lines(c.polys, uvs, {0: c.name}, c.material))
         offset += len(uv)
     return ("".join(vt) + "".join(faces)).encode("ascii")
 

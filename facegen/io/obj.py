@@ -179,20 +179,27 @@ _W_TAIL = _words([f"{i:04d}" for i in range(10000)])  # frac % 10^4
 def fixed_lines(tag: str, values: np.ndarray) -> bytes:
     """``"<tag> %.6f %.6f ...\n"`` for every row of ``values`` (N, k), from digit tables with
     numpy: several times faster than Python's % formatting, which was the largest single cost
-    of writing a complete head (80k numbers). The digits are those of ``rint(|x| * 1e6)``: the
-    same text as % formatting except where |x| * 1e6 lies within a rounding error of a half;
-    the sign follows ``signbit`` as % does ("-0.000000"). Values of 1000 and more (or not
-    finite) go through % formatting."""
+    of writing a complete head (80k numbers), and the same text: the digits are those of
+    ``rint(|x| * 1e6)`` but where that lies within 1e-6 of a half, which Python formats; the
+    sign follows ``signbit`` as % does ("-0.000000"). Values of 1000 and more (or not finite)
+    go through % formatting."""
     a = np.asarray(values, dtype=np.float64)
     if a.ndim != 2:
         raise ValueError(f"fixed_lines needs a 2-d array, got shape {a.shape}")
     n, k = a.shape
     if n == 0 or k == 0:
         return b""
-    q = np.rint(np.abs(a) * 1e6)
+    scaled = np.abs(a) * 1e6
+    q = np.rint(scaled)
     if not np.isfinite(q).all() or q.max() >= 1e9:
         return ((tag + " %.6f" * k + "\n") * n % tuple(a.ravel().tolist())).encode("ascii")
-    whole, frac = np.divmod(q.astype(np.int64), 1_000_000)
+    q = q.astype(np.int64)
+    # Within a rounding error of a half (common: a 6-decimal UV halved), rint's product can
+    # round the other way from the exact binary value: ask Python for those digits.
+    tie = np.abs(np.abs(scaled - np.floor(scaled)) - 0.5) < 1e-6
+    if tie.any():
+        q[tie] = [int(("%.6f" % x).replace(".", "")) for x in np.abs(a[tie]).tolist()]
+    whole, frac = np.divmod(q, 1_000_000)
     words = np.empty((n, k, 3), dtype="<u4")
     words[..., 0] = _W_HEAD[whole // 10]
     words[..., 1] = _W_MID[(whole % 10) * 100 + frac // 10_000]
@@ -208,6 +215,31 @@ def fixed_lines(tag: str, values: np.ndarray) -> bytes:
     fields[..., 2] = whole >= 100
     fields[..., 3] = whole >= 10
     return line[keep].tobytes()
+
+
+def face_lines(polys: np.ndarray, poly_uvs: np.ndarray | None, group_starts: dict | None = None,
+               material: str | None = None) -> str:
+    """The ``f`` lines of (F, 4) 0-based polygons (-1 pads a triangle), ``f v/vt`` when
+    ``poly_uvs`` is given, with ``g <name>`` (and ``usemtl <material>``) before the polygons
+    that start a group ({first polygon: name}); one % formatting per group, not per polygon."""
+    polys = np.asarray(polys, dtype=np.int64)
+    n = np.where(polys[:, 3] >= 0, 4, 3)
+    cols = polys + 1
+    if poly_uvs is not None:
+        cols = np.stack([cols, np.asarray(poly_uvs, dtype=np.int64) + 1], -1).reshape(len(polys), 8)
+        quad, tri = "f %d/%d %d/%d %d/%d %d/%d\n", "f %d/%d %d/%d %d/%d\n"
+        used = np.arange(8)[None, :] < 2 * n[:, None]
+    else:
+        quad, tri = "f %d %d %d %d\n", "f %d %d %d\n"
+        used = np.arange(4)[None, :] < n[:, None]
+    starts = sorted({i for i in (group_starts or {}) if 0 <= i < len(polys)} | {0})
+    out = []
+    for a, b in zip(starts, [*starts[1:], len(polys)]):
+        if group_starts and a in group_starts:
+            out.append(f"g {group_starts[a]}\n" + (f"usemtl {material}\n" if material else ""))
+        fmt = "".join(quad if k == 4 else tri for k in n[a:b])
+        out.append(fmt % tuple(cols[a:b][used[a:b]].tolist()))
+    return "".join(out)
 
 
 def obj_bytes(mesh: PolyMesh, *, header: str = "", mtl_name: str | None = None, material: str | None = None) -> bytes:
@@ -226,20 +258,7 @@ def obj_bytes(mesh: PolyMesh, *, header: str = "", mtl_name: str | None = None, 
     group_starts = dict((first, name) for name, first in mesh.groups)
     if material and not group_starts:
         buf.write(f"usemtl {material}\n")
-    polys = mesh.polys + 1
-    corner_uvs = mesh.poly_uvs + 1 if mesh.poly_uvs is not None else None
-    lines = []
-    for i, poly in enumerate(polys):
-        if i in group_starts:
-            lines.append(f"g {group_starts[i]}\n")
-            if material:
-                lines.append(f"usemtl {material}\n")
-        n = 4 if poly[3] > 0 else 3
-        if corner_uvs is None:
-            lines.append("f " + " ".join(str(x) for x in poly[:n]) + "\n")
-        else:
-            lines.append("f " + " ".join(f"{a}/{b}" for a, b in zip(poly[:n], corner_uvs[i][:n])) + "\n")
-    buf.write("".join(lines))
+    buf.write(face_lines(mesh.polys, mesh.poly_uvs, group_starts, material))
     return buf.getvalue().encode("utf-8")
 
 
