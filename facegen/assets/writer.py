@@ -555,7 +555,8 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
     comps = tuple(head.components)
     layouts = _head_layout(comps)
     normals_all = _head_normals(head, v, comps)
-    moves = [np.einsum("ij,ij->i", d, d) > TARGET_EPS_MM**2 for _, d in targets]  # which vertices move
+    # which vertices each target moves, (T, V): one gather per component finds its targets
+    moves = np.array([np.einsum("ij,ij->i", d, d) > TARGET_EPS_MM**2 for _, d in targets]).reshape(len(targets), len(v))
 
     buf, accessors = _Buffer(), []
     used = list(dict.fromkeys(c.material for c in comps))
@@ -599,7 +600,7 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
         primitive = {"attributes": attributes, "indices": len(accessors) - 1, "material": used.index(c.material),
                      "mode": _TRIANGLES}
         mesh = {"name": c.name, "primitives": [primitive]}
-        moving = [(tname, d) for (tname, d), mv in zip(targets, moves) if mv[vert_index].any()]
+        moving = [targets[t] for t in np.nonzero(moves[:, vert_index].any(1))[0]]
         if moving:
             primitive["targets"] = [{"POSITION": _vec_accessor(buf, accessors, d[vert_index] * np.float32(MM_TO_M),
                                                                bounds=True)} for _, d in moving]
