@@ -234,7 +234,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     from .assets.writer import write_asset
     from .edit import edit
     from .io.images import png_bytes
-    from .render import Camera, heat_map, render, side_by_side
+    from .render import Camera, heat_map, render, side_by_side, vertex_normals
     from .texture.atlas import vertex_colors
 
     threads = torch.get_num_threads()
@@ -324,8 +324,9 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             if head is not None:
                 rverts, rtris, colors = head_preview(head, colors, materials)
             bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
+            normals = vertex_normals(rverts, rtris)  # once for both views
             thumb = side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
-                                         bounds=bounds) for v in ("front", "three_quarter")], gap=0)
+                                         bounds=bounds, normals=normals) for v in ("front", "three_quarter")], gap=0)
             body = png_bytes(thumb)
             (folder / f"{aid}_thumb.png").write_bytes(body)
             files[f"{aid}_thumb.png"] = hashlib.sha256(body).hexdigest()
@@ -348,37 +349,65 @@ def _blas_controller():
 def head_preview(head, skin_colors: np.ndarray, materials) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(verts, tris, colours) of a complete head for the vertex-colour renderer: the skin in its
     albedo, each opaque interior part in its map's colours (translucent films are left out)."""
-    from .io.obj import triangulate
-    from .texture.atlas import sample_bilinear
-
     colors = np.full((len(head.verts), 3), 0.5)
     colors[: len(skin_colors)] = skin_colors
     by_name = {m.name: m for m in materials}
-    tris = []
+    shown = []
     for comp in head.components:
         mat = by_name.get(comp.material)
         if comp.name != "skin" and (mat is None or mat.alpha_mode != "OPAQUE"):
             continue
-        tris.append(triangulate(comp.polys))
+        shown.append(comp)
         if comp.name == "skin" or mat is None:
             continue
         base = np.asarray(mat.base_color[:3], np.float64)
         if mat.texture_png is not None:
-            img = _decode_png(mat.texture_png)[..., :3].astype(np.float64) / 255.0
-            corners = comp.polys >= 0
-            v_idx, uv_idx = comp.polys[corners], comp.poly_uvs[corners]
-            uv = comp.uvs[uv_idx]
-            # sample_bilinear reads u in units of the image height: scale u by width / height.
-            samples = sample_bilinear(img, np.stack([uv[:, 0] * img.shape[1] / img.shape[0], uv[:, 1]], 1))
-            acc = np.zeros((len(head.verts), 3))
-            np.add.at(acc, v_idx, samples)
-            n = np.bincount(v_idx, minlength=len(head.verts))
-            own = n > 0
-            colors[own] = acc[own] / n[own, None] * base
+            own, mean = _map_colors(comp, mat.texture_png, len(head.verts))
+            colors[own] = mean * base
         else:
             lo, hi = comp.vertex_range
             colors[lo : hi + 1] = base
-    return head.verts, np.concatenate(tris), colors
+    shown = tuple(shown)
+    try:
+        tris = _preview_tris(shown)
+    except TypeError:  # unhashable stand-in components
+        tris = _preview_tris.__wrapped__(shown)
+    return head.verts, tris, colors
+
+
+@functools.lru_cache(maxsize=8)
+def _preview_tris(components: tuple) -> np.ndarray:
+    """The triangles of the components shown (a model's components are shared by its heads)."""
+    from .io.obj import triangulate
+
+    tris = np.concatenate([triangulate(c.polys) for c in components])
+    tris.flags.writeable = False
+    return tris
+
+
+_MAP_COLORS: dict = {}
+
+
+def _map_colors(comp, texture_png: bytes, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the component's vertices, their mean colour over their corners' UVs in the map); kept
+    for the last maps seen, so the interior's static maps (the same for every head) are
+    decoded and sampled once."""
+    from .texture.atlas import sample_bilinear
+
+    key = (comp.name, n_verts, hashlib.sha256(texture_png).digest())
+    if key not in _MAP_COLORS:
+        img = _decode_png(texture_png)[..., :3].astype(np.float64) / 255.0
+        corners = comp.polys >= 0
+        v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]
+        # sample_bilinear reads u in units of the image height: scale u by width / height.
+        samples = sample_bilinear(img, np.stack([uv[:, 0] * img.shape[1] / img.shape[0], uv[:, 1]], 1))
+        n = np.bincount(v_idx, minlength=n_verts)
+        own = np.nonzero(n > 0)[0]
+        acc = np.stack([np.bincount(v_idx, weights=samples[:, c], minlength=n_verts) for c in range(3)], 1)
+        if len(_MAP_COLORS) > 16:
+            _MAP_COLORS.pop(next(iter(_MAP_COLORS)))
+        _MAP_COLORS[key] = (own, acc[own] / n[own, None])
+    return _MAP_COLORS[key]
 
 
 _DECODED: dict = {}

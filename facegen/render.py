@@ -76,10 +76,10 @@ def _context():
 def vertex_normals(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals. verts (V, 3), tris (T, 3) -> (V, 3) float32."""
     v = np.asarray(verts, dtype=np.float64)
+    tris = np.asarray(tris)
     fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, tris[:, k], fn)
+    idx = tris.ravel()
+    n = np.stack([np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v)) for k in range(3)], 1)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return (n / np.where(length > 0, length, 1.0)).astype(np.float32)
 
@@ -101,6 +101,7 @@ def render(
     camera: Camera = Camera(),
     background: tuple[float, float, float] = (1.0, 1.0, 1.0),
     bounds: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """Render a lit, vertex-coloured mesh.
 
@@ -108,6 +109,7 @@ def render(
     tris:   (T, 3) triangle vertex indices
     colors: (V, 3) linear RGB in [0, 1] per vertex, or None for light grey
     bounds: optional (2, 3) box to frame instead of the mesh's own (keeps scale across pictures)
+    normals: optional (V, 3) vertex normals (vertex_normals), to share between views
     Returns (height, width, 3) uint8, row 0 at the top.
     """
     ctx, prog = _context()
@@ -130,7 +132,7 @@ def render(
     view[:3, 3] = -center
     mvp = (proj @ view).astype(np.float32)
 
-    normals = vertex_normals(verts, tris)
+    normals = vertex_normals(verts, tris) if normals is None else normals
     data = np.hstack([verts.astype(np.float32), normals, np.asarray(colors, dtype=np.float32)])
     vbo = ctx.buffer(data.tobytes())
     ibo = ctx.buffer(tris.tobytes())

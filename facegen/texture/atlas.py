@@ -19,6 +19,8 @@ copying pixels. The map is cached in memory per (template hash, tile_px, gutter_
 
 from __future__ import annotations
 
+import functools
+
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -273,13 +275,22 @@ def vertex_colors(template, image: np.ndarray) -> np.ndarray:
     A vertex on a UV seam has several UVs; their samples are averaged. For previews with the
     vertex-colour renderer (``facegen.render``).
     """
-    tri_uv_idx = triangulate(template.poly_uvs)
-    pairs = np.unique(np.stack([template.tris.ravel(), tri_uv_idx.ravel()], 1), axis=0)
+    pairs = _vertex_uv_pairs(template)
     samples = sample_bilinear(image, template.uvs[pairs[:, 1]])
-    out = np.zeros((template.n_verts, samples.shape[1]))
-    np.add.at(out, pairs[:, 0], samples)
+    out = np.stack([np.bincount(pairs[:, 0], weights=samples[:, c], minlength=template.n_verts)
+                    for c in range(samples.shape[1])], 1)
     count = np.bincount(pairs[:, 0], minlength=template.n_verts)[:, None]
     return out / np.maximum(count, 1)
+
+
+@functools.lru_cache(maxsize=4)
+def _vertex_uv_pairs(template) -> np.ndarray:
+    """(P, 2) the distinct (vertex, uv index) pairs of a template's corners (topology only: a
+    row-wise unique of 67k corners took ~50 ms per asset when done every time)."""
+    tri_uv_idx = triangulate(template.poly_uvs)
+    pairs = np.unique(np.stack([template.tris.ravel(), tri_uv_idx.ravel()], 1), axis=0)
+    pairs.flags.writeable = False
+    return pairs
 
 
 def seam_pairs(template, samples_per_edge: int = 4) -> tuple[np.ndarray, np.ndarray]:
