@@ -322,7 +322,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
             rverts, rtris = verts, template.tris
             if head is not None:
-                rverts, rtris, colors = head_preview(head, colors, materials)
+                rverts, rtris, colors = head_preview(head, colors, materials, rest=models.interior.neutral)
             bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
             normals = vertex_normals(rverts, rtris)  # once for both views
             thumb = side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
@@ -346,9 +346,18 @@ def _blas_controller():
     return ThreadpoolController()
 
 
-def head_preview(head, skin_colors: np.ndarray, materials) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+# Components drawn decimated in previews (to this share of their vertices): closed or inner
+# surfaces, mostly hidden behind the lips, that doubled the renderer's triangles. Their decimation
+# is computed once on the model's rest shape (``rest``), so a thumbnail depends only on its head.
+PREVIEW_DECIMATE = {"teeth_upper": 0.3, "teeth_lower": 0.3, "gums_tongue": 0.3}
+
+
+def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(verts, tris, colours) of a complete head for the vertex-colour renderer: the skin in its
-    albedo, each opaque interior part in its map's colours (translucent films are left out)."""
+    albedo, each opaque interior part in its map's colours (translucent films are left out);
+    with ``rest`` (the model's rest positions of every head vertex), the PREVIEW_DECIMATE parts
+    with fewer triangles."""
     colors = np.full((len(head.verts), 3), 0.5)
     colors[: len(skin_colors)] = skin_colors
     by_name = {m.name: m for m in materials}
@@ -369,18 +378,37 @@ def head_preview(head, skin_colors: np.ndarray, materials) -> tuple[np.ndarray, 
             colors[lo : hi + 1] = base
     shown = tuple(shown)
     try:
-        tris = _preview_tris(shown)
+        key = (shown, None if rest is None else id(rest))
+        hash(key)
     except TypeError:  # unhashable stand-in components
-        tris = _preview_tris.__wrapped__(shown)
-    return head.verts, tris, colors
+        return head.verts, _preview_tris(shown, rest), colors
+    hit = _PREVIEW_TRIS.get(key)
+    if hit is None or hit[0] is not rest:
+        if len(_PREVIEW_TRIS) >= 8:
+            _PREVIEW_TRIS.pop(next(iter(_PREVIEW_TRIS)))
+        hit = _PREVIEW_TRIS[key] = (rest, _preview_tris(shown, rest))  # holds rest: its id stays its own
+    return head.verts, hit[1], colors
 
 
-@functools.lru_cache(maxsize=8)
-def _preview_tris(components: tuple) -> np.ndarray:
-    """The triangles of the components shown (a model's components are shared by its heads)."""
+_PREVIEW_TRIS: dict = {}
+
+
+def _preview_tris(components: tuple, rest: np.ndarray | None) -> np.ndarray:
+    """The triangles of the components shown, PREVIEW_DECIMATE ones decimated on ``rest``
+    (cached by head_preview: a model's components and rest shape are shared by its heads)."""
     from .io.obj import triangulate
+    from .meshops.sampling import decimate
 
-    tris = np.concatenate([triangulate(c.polys) for c in components])
+    out = []
+    for c in components:
+        tris = triangulate(c.polys)
+        share = PREVIEW_DECIMATE.get(c.name)
+        if share is not None and rest is not None:
+            used, local = np.unique(tris, return_inverse=True)
+            d = decimate(np.asarray(rest)[used], local.reshape(-1, 3), max(4, int(len(used) * share)))
+            tris = used[d.kept][d.tris]
+        out.append(tris)
+    tris = np.concatenate(out)
     tris.flags.writeable = False
     return tris
 

@@ -406,3 +406,16 @@ def test_png_bytes_round_trip(tmp_path):
         assert np.array_equal(_decode_png(data), img)
         (tmp_path / "x.png").write_bytes(data)
         assert read_image(tmp_path / "x.png").shape == shape  # a real PNG for OpenImageIO too
+
+
+def test_own_pngs_decode_as_openimageio_reads_them(tmp_path):
+    from facegen.io.images import _own_png, png_bytes, read_image, read_image_bytes
+
+    rng = np.random.default_rng(4)
+    for shape in [(7, 5), (9, 6, 3), (40, 33, 4)]:
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        data = png_bytes(img, 1)
+        (tmp_path / "x.png").write_bytes(data)
+        assert np.array_equal(read_image_bytes(data), read_image(tmp_path / "x.png"))
+        assert (_own_png(data) is None) == (len(shape) == 3 and shape[2] == 4)  # RGBA: OpenImageIO's way
+    assert _own_png(b"not a png") is None

@@ -120,3 +120,4 @@ def test_fixed_lines_writes_what_percent_formatting_writes():
     assert fixed_lines("vt", uv).decode("ascii") == ("vt %.6f %.6f\n" * 5000) % tuple(uv.ravel().tolist())
     assert fixed_lines("v", np.zeros((0, 3))) == b""
     assert fixed_lines("v", np.array([[1e300, 0.0, 1.0]])) == b"v %.6f 0.000000 1.000000\n" % 1e300
+

@@ -82,8 +82,37 @@ def png_bytes(image: np.ndarray, level: int = 6) -> bytes:
                      chunk(b"IDAT", zlib.compress(raw, level)), chunk(b"IEND", b"")])
 
 
+def _own_png(data: bytes) -> np.ndarray | None:
+    """Decode a PNG as png_bytes writes it (8-bit grey or RGB, one IDAT, 'Up' filter on every
+    row) in numpy, ~2x faster than through a file; None for any other PNG (RGBA too: OpenImageIO
+    hands alpha back associated, and callers get what it gives)."""
+    if data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
+        return None
+    w, h, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", data[16:29])
+    channels = {0: 1, 2: 3}.get(colour)
+    pos = 33
+    (length,), tag = struct.unpack(">I", data[pos : pos + 4]), data[pos + 4 : pos + 8]
+    if depth != 8 or channels is None or interlace or tag != b"IDAT" or data[pos + 12 + length + 4 : pos + 12 + length + 8] != b"IEND":
+        return None
+    try:
+        raw = np.frombuffer(zlib.decompress(data[pos + 8 : pos + 8 + length]), np.uint8)
+    except zlib.error:
+        return None
+    if raw.size != h * (1 + w * channels):
+        return None
+    rows = raw.reshape(h, 1 + w * channels)
+    if not (rows[:, 0] == 2).all():
+        return None
+    img = np.cumsum(rows[:, 1:], axis=0, dtype=np.uint8)  # undo 'Up': wraps mod 256 as the filter did
+    return img.reshape(h, w, channels)
+
+
 def read_image_bytes(data: bytes) -> np.ndarray:
-    """Decode image file bytes (any format OpenImageIO reads) through a temporary file."""
+    """Decode image file bytes (any format OpenImageIO reads) through a temporary file; PNGs
+    that png_bytes wrote are decoded directly."""
+    own = _own_png(data)
+    if own is not None:
+        return own
     with tempfile.TemporaryDirectory(prefix="facegen-img-") as d:
         path = Path(d) / "image.png"
         path.write_bytes(data)
