@@ -2,7 +2,7 @@
 scaling with --jobs; the per-stage breakdown from the run report.
 
     python benchmarks/assets.py --count 40 --out benchmarks/results/assets.json
-    python benchmarks/assets.py --count 21 --repeats 3 --compare=--no-interior \
+    python benchmarks/assets.py --count 41 --repeats 5 --compare=--no-interior \
         --out benchmarks/results/assets-interior.json
 
 Each configuration runs `facegen sample --count N` into a fresh folder (default models: shape,
@@ -47,8 +47,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/assets.json"))
     ap.add_argument("--extra", default="", help="more `facegen sample` options, e.g. '--expressions'")
     ap.add_argument("--compare", default="",
-                    help="instead: per-asset cost of these options against none, e.g. '--no-interior' "
-                         "(runs interleaved, --repeats pairs; start-up excluded)")
+                    help="instead: per-item cost of leaving these options out, e.g. '--no-interior' "
+                         "(--repeats pairs of runs in turn; median item times)")
     args = ap.parse_args()
     extra = args.extra.split()
     if args.compare:
@@ -75,35 +75,27 @@ def main() -> None:
     print(f"wrote {args.out}")
 
 
-def per_asset(count: int, extra: list[str]) -> tuple[float, dict]:
-    """(wall(count) - wall(1)) / (count - 1): one asset's cost without start-up; and the report's
-    per-item median and mean stage times of the count run."""
-    one = run_sample(1, 1, extra)[0]
-    wall, report = run_sample(count, 1, extra)
-    return (wall - one) / (count - 1), report["timing"]
-
-
 def compare(args, extra: list[str], options: list[str]) -> None:
-    """A (``extra``) against B (``extra`` + ``options``), A B A B ...: per-asset cost of each."""
+    """A (``extra``) against B (``extra`` + ``options``), run in turn A B A B ...: the difference
+    of their run reports' median item times (inside the process: start-up, model loading and the
+    first item's one-off work are left out; whole-process walls of short runs vary by seconds)."""
     pairs = []
     for _ in range(args.repeats):
-        a, ta = per_asset(args.count, extra)
-        b, tb = per_asset(args.count, extra + options)
-        pairs.append({"a_per_asset_s": round(a, 4), "b_per_asset_s": round(b, 4), "a_minus_b_s": round(a - b, 4),
-                      "a_median_item_s": round(ta["median_item_seconds"], 4),
+        _, ra = run_sample(args.count, 1, extra)
+        _, rb = run_sample(args.count, 1, extra + options)
+        ta, tb = ra["timing"], rb["timing"]
+        pairs.append({"a_median_item_s": round(ta["median_item_seconds"], 4),
                       "b_median_item_s": round(tb["median_item_seconds"], 4),
+                      "a_minus_b_ms": round(1e3 * (ta["median_item_seconds"] - tb["median_item_seconds"]), 1),
                       "a_breakdown_mean_s": {k: round(v, 4) for k, v in ta["breakdown_mean_seconds"].items()},
                       "b_breakdown_mean_s": {k: round(v, 4) for k, v in tb["breakdown_mean_seconds"].items()}})
         print(json.dumps(pairs[-1]))
-    diffs = sorted(p["a_minus_b_s"] for p in pairs)
-    med_items = sorted(p["a_median_item_s"] - p["b_median_item_s"] for p in pairs)
+    diffs = sorted(p["a_minus_b_ms"] for p in pairs)
     result = {"command": "python benchmarks/assets.py " + " ".join(sys.argv[1:]), "cpu": cpu_name(),
               "cores": os.cpu_count(), "a": ["facegen", "sample", *extra], "b": ["facegen", "sample", *extra, *options],
-              "count": args.count, "pairs": pairs,
-              "a_minus_b_per_asset_ms_median": round(1e3 * diffs[len(diffs) // 2], 1),
-              "a_minus_b_median_item_ms_median": round(1e3 * med_items[len(med_items) // 2], 1),
-              "note": "per asset = (wall of count - wall of 1) / (count - 1), whole processes, --jobs 1; "
-                      "median_item: the run report's median item time (inside the process)"}
+              "count": args.count, "jobs": 1, "pairs": pairs,
+              "a_minus_b_median_item_ms": {"median": diffs[len(diffs) // 2], "min": diffs[0], "max": diffs[-1]},
+              "note": "median item time of each run's report (facegen sample --jobs 1), A and B in turn"}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"wrote {args.out}")

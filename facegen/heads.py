@@ -299,7 +299,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                   f"models: {', '.join(f'{k} {v}' for k, v in sorted(models.hashes.items()))}", HEADER]
         head = None
         if models.interior is not None:
-            from .assets.writer import write_head_asset
+            from .assets.writer import head_normals, write_head_asset
             from .interior import complete_head, interior_materials
 
             head = complete_head(models.interior, verts)
@@ -309,8 +309,9 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                                    "retreat_mm": {k: round(float(v), 4) for k, v in head.retreat_mm.items()},
                                    "lip_push_mm": round(float(head.lip_push_mm), 4)}
             lap("interior")
+            normals = head_normals(head)  # the glTF's and the thumbnail's
             files = write_head_asset(folder, aid, head, png, materials=materials, header_lines=header,
-                                     morph_targets=morphs, formats=recipe.formats)
+                                     morph_targets=morphs, formats=recipe.formats, normals=normals)
         else:
             files = write_asset(folder, aid, template, verts, png, header_lines=header,
                                 morph_targets=models.expressions, formats=recipe.formats)
@@ -323,8 +324,9 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             rverts, rtris = verts, template.tris
             if head is not None:
                 rverts, rtris, colors = head_preview(head, colors, materials, rest=models.interior.neutral)
+            else:
+                normals = vertex_normals(rverts, rtris)  # once for both views
             bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
-            normals = vertex_normals(rverts, rtris)  # once for both views
             thumb = side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
                                          bounds=bounds, normals=normals) for v in ("front", "three_quarter")], gap=0)
             body = png_bytes(thumb)

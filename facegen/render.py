@@ -132,7 +132,7 @@ def render(
     view[:3, 3] = -center
     mvp = (proj @ view).astype(np.float32)
 
-    normals = vertex_normals(verts, tris) if normals is None else normals
+    normals = vertex_normals(verts, tris) if normals is None else np.asarray(normals, dtype=np.float32)
     data = np.hstack([verts.astype(np.float32), normals, np.asarray(colors, dtype=np.float32)])
     vbo = ctx.buffer(data.tobytes())
     ibo = ctx.buffer(tris.tobytes())

@@ -481,6 +481,11 @@ def _fast_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
     return np.where(length > 1e-12, n / np.where(length > 1e-12, length, 1.0), [0.0, 0.0, 1.0])
 
 
+def head_normals(head) -> np.ndarray:
+    """(V, 3) float64 unit vertex normals of a complete head, as its glTF carries them."""
+    return _head_normals(head, _checked_head(head), tuple(head.components))
+
+
 def _head_normals(head, v: np.ndarray, comps: tuple) -> np.ndarray:
     """_fast_normals of the whole head, but a rigid piece (a component with ``rest_normals``,
     its normals in its own frame, and its (R, t) in ``head.rigid``; no other component uses its
@@ -538,7 +543,7 @@ TARGET_EPS_MM = 1e-4  # a component's morph target is written when some vertex m
 
 
 def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albedo_png: bytes | None = None,
-                   morph_targets=None) -> bytes:
+                   morph_targets=None, normals: np.ndarray | None = None) -> bytes:
     """A glTF 2.0 binary of a complete head: a root node ``name`` with one child node and one
     mesh per component, each a triangle primitive with its own seam-split vertices (POSITION in
     metres with min/max, NORMAL of the unsplit whole head, TEXCOORD_0 = (u, 1 - v) of its
@@ -547,14 +552,20 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
 
     morph_targets: optional [(name, delta_mm (V, 3))] on the head's vertices; a component gets
     the targets that move it (any vertex by more than TARGET_EPS_MM), named in its
-    mesh.extras.targetNames, weights 0. Same inputs give the same bytes.
+    mesh.extras.targetNames, weights 0. ``normals``: head_normals(head) when the caller has
+    them already (a thumbnail shades with the same). Same inputs give the same bytes.
     """
     v = _checked_head(head)
     mats = _checked_materials(head, materials, albedo_png)
     targets = _checked_head_targets(len(v), morph_targets)
     comps = tuple(head.components)
     layouts = _head_layout(comps)
-    normals_all = _head_normals(head, v, comps)
+    if normals is None:
+        normals_all = _head_normals(head, v, comps)
+    else:
+        normals_all = np.asarray(normals, dtype=np.float64)
+        if normals_all.shape != v.shape:
+            raise BadInputError(f"has shape {normals_all.shape}, the head needs {v.shape}", key="normals")
     # which vertices each target moves, (T, V): one gather per component finds its targets
     moves = np.array([np.einsum("ij,ij->i", d, d) > TARGET_EPS_MM**2 for _, d in targets]).reshape(len(targets), len(v))
 
@@ -638,6 +649,7 @@ def write_head_asset(
     header_lines: Sequence[str] = (),
     morph_targets=None,
     formats: Sequence[str] = FORMATS,
+    normals: np.ndarray | None = None,
 ) -> dict[str, str]:
     """write_asset for a complete head (facegen.interior.complete_head): returns {file: sha256}.
 
@@ -661,7 +673,8 @@ def write_head_asset(
         files[f"{asset_id}.mtl"] = mtl
         files[f"{asset_id}.obj"] = obj
     if "glb" in formats:
-        files[f"{asset_id}.glb"] = head_glb_bytes(head, name=asset_id, materials=mat_list, morph_targets=morph_targets)
+        files[f"{asset_id}.glb"] = head_glb_bytes(head, name=asset_id, materials=mat_list, morph_targets=morph_targets,
+                                                  normals=normals)
     for file_name, data in files.items():  # maps and MTL before the OBJ that refers to them
         atomic_write_bytes(folder / file_name, data)
     return {file_name: hashlib.sha256(files[file_name]).hexdigest() for file_name in sorted(files)}
