@@ -59,6 +59,7 @@ def main() -> None:
     from facegen import kit
     from facegen.assets.expressions import expression_deltas, head_expression_deltas
     from facegen.assets.writer import write_asset, write_head_asset
+    from facegen.heads import thumbnail
     from facegen.data.ict import identity_weights
     from facegen.interior import complete_head, kit_head, load_interior_model
     from facegen.interior import fit as fit_mod
@@ -214,6 +215,8 @@ def main() -> None:
     cost: dict = {}
     fits, fits_plain, maps, eyes_paint, eyes_png = [], [], [], [], []
     w_skin, w_head, w_skin_m, w_head_m, targets_ms, w_head_skin = [], [], [], [], [], []
+    thumb_skin, thumb_head = [], []
+    albedo_img = np.full((64, 128, 3), 180, np.uint8)
     skin_only_head = lambda v: SimpleNamespace(verts=v, components=(model.components[0],))  # noqa: E731
     for i in range(n):
         f = faces[i]
@@ -229,6 +232,8 @@ def main() -> None:
         for sub in ("s", "h", "sm", "hm", "hs"):
             (tmp / f"{sub}{i}").mkdir()
         f32 = f.astype(np.float32)
+        thumb_skin.append(timed(lambda: thumbnail(template, f, albedo_img), 1)[0])
+        thumb_head.append(timed(lambda: thumbnail(template, f, albedo_img, h, mats, rest=model.neutral), 1)[0])
         w_skin.append(timed(lambda: write_asset(tmp / f"s{i}", "a", template, f32, albedo), 1)[0])
         w_head.append(timed(lambda: write_head_asset(tmp / f"h{i}", "a", h, albedo, materials=mats), 1)[0])
         w_head_skin.append(timed(lambda: write_head_asset(tmp / f"hs{i}", "a", skin_only_head(f), albedo), 1)[0])
@@ -249,22 +254,26 @@ def main() -> None:
     cost["write_head_asset_skin_component_only_ms"] = summary_ms(w_head_skin)
     cost["write_asset_skin_only_53_targets_ms"] = summary_ms(w_skin_m)
     cost["head_morph_targets_ms"] = summary_ms(targets_ms)
+    cost["thumbnail_skin_ms"] = summary_ms(thumb_skin)
+    cost["thumbnail_head_ms"] = summary_ms(thumb_head)
     cost["write_head_asset_53_targets_ms"] = summary_ms(w_head_m)
     med = lambda k: cost[k]["median_ms"]  # noqa: E731
-    cost["extra_per_asset_ms"] = round(med("complete_head_ms") + med("interior_materials_ms")
-                                       + med("write_head_asset_ms") - med("write_asset_skin_only_ms"), 1)
+    interior = med("complete_head_ms") + med("interior_materials_ms")
+    thumbs = med("thumbnail_head_ms") - med("thumbnail_skin_ms")
+    cost["extra_per_asset_ms"] = round(interior + med("write_head_asset_ms") - med("write_asset_skin_only_ms")
+                                       + thumbs, 1)
     cost["extra_per_asset_vs_same_writer_on_skin_ms"] = round(
-        med("complete_head_ms") + med("interior_materials_ms") + med("write_head_asset_ms")
-        - med("write_head_asset_skin_component_only_ms"), 1)
+        interior + med("write_head_asset_ms") - med("write_head_asset_skin_component_only_ms") + thumbs, 1)
     cost["extra_per_asset_with_targets_ms"] = round(
-        med("complete_head_ms") + med("interior_materials_ms") + med("head_morph_targets_ms")
-        + med("write_head_asset_53_targets_ms") - med("write_asset_skin_only_53_targets_ms"), 1)
+        interior + med("head_morph_targets_ms") + med("write_head_asset_53_targets_ms")
+        - med("write_asset_skin_only_53_targets_ms") + thumbs, 1)
     cost["files_mb"] = {"skin_only": round(size(tmp / "s0") / 1e6, 2), "head": round(size(tmp / "h0") / 1e6, 2),
                         "skin_only_53_targets": round(size(tmp / "sm0") / 1e6, 2),
                         "head_53_targets": round(size(tmp / "hm0") / 1e6, 2)}
     cost["note"] = ("medians over items, one item each call; the skin-only baselines write the same 64 x 128 albedo; "
-                    "extra = complete_head + interior_materials + write_head_asset - write_asset (today's skin writer); "
-                    "vs_same_writer: minus write_head_asset of the skin component alone (the same fast OBJ writer)")
+                    "extra = complete_head + interior_materials + write_head_asset - write_asset (the skin-only "
+                    "writer) + thumbnail of the head - thumbnail of the skin (facegen.heads.thumbnail, 64 x 128 albedo); "
+                    "vs_same_writer: minus write_head_asset of the skin component alone instead of write_asset")
     res["d_cost"] = cost
     res["loadavg_before_after"] = [list(load_before), list(os.getloadavg())]
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -234,8 +234,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     from .assets.writer import write_asset
     from .edit import edit
     from .io.images import png_bytes
-    from .render import Camera, heat_map, render, side_by_side, vertex_normals
-    from .texture.atlas import vertex_colors
+    from .render import heat_map
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same bits in every worker (see the module docstring)
@@ -320,15 +319,11 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             (folder / name).write_bytes(body)
             files[name] = hashlib.sha256(body).hexdigest()
         if pictures:
-            colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
-            rverts, rtris = verts, template.tris
-            if head is not None:
-                rverts, rtris, colors = head_preview(head, colors, materials, rest=models.interior.neutral)
+            if head is None:
+                thumb = thumbnail(template, verts, albedo)
             else:
-                normals = vertex_normals(rverts, rtris)  # once for both views
-            bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
-            thumb = side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
-                                         bounds=bounds, normals=normals) for v in ("front", "three_quarter")], gap=0)
+                thumb = thumbnail(template, verts, albedo, head, materials, rest=models.interior.neutral,
+                                  normals=normals)
             body = png_bytes(thumb)
             (folder / f"{aid}_thumb.png").write_bytes(body)
             files[f"{aid}_thumb.png"] = hashlib.sha256(body).hexdigest()
@@ -348,10 +343,36 @@ def _blas_controller():
     return ThreadpoolController()
 
 
-# Components drawn decimated in previews (to this share of their vertices): closed or inner
-# surfaces, mostly hidden behind the lips, that doubled the renderer's triangles. Their decimation
-# is computed once on the model's rest shape (``rest``), so a thumbnail depends only on its head.
-PREVIEW_DECIMATE = {"teeth_upper": 0.3, "teeth_lower": 0.3, "gums_tongue": 0.3}
+# Previews leave out what the thumbnail's views cannot show, decided once on the model's rest
+# shape (``rest``), so a thumbnail depends only on its head: the teeth and gums, closed or inner
+# surfaces mostly hidden behind the lips, are decimated (to this share of their vertices); of an
+# eyeball only the sclera's side towards the cameras is drawn (the iris shell lies under it).
+PREVIEW_DECIMATE = {"teeth_upper": 0.2, "teeth_lower": 0.2, "gums_tongue": 0.2}
+PREVIEW_VIEWS = ("front", "three_quarter")
+PREVIEW_EYE_MARGIN = 0.3  # keep sclera triangles facing a camera down to cos = -0.3 (eyes turn a little per head)
+
+
+def thumbnail(template, verts: np.ndarray, albedo: np.ndarray, head=None, materials=(), *,
+              rest: np.ndarray | None = None, normals: np.ndarray | None = None) -> np.ndarray:
+    """(THUMB_PX, 2 THUMB_PX, 3) uint8: front and three-quarter views of a skin ``verts`` in its
+    ``albedo`` (uint8 atlas), framed on the skin; with ``head`` (its complete head) the interior
+    too (head_preview, ``rest`` as there; ``normals``: head_normals(head) if at hand)."""
+    from .render import Camera, render, side_by_side, vertex_normals
+    from .texture.atlas import vertex_colors
+
+    colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
+    rverts, rtris = verts, template.tris
+    if head is not None:
+        rverts, rtris, colors = head_preview(head, colors, materials, rest=rest)
+        if normals is None:
+            from .assets.writer import head_normals
+
+            normals = head_normals(head)
+    elif normals is None:
+        normals = vertex_normals(rverts, rtris)  # once for both views
+    bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
+    return side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
+                                bounds=bounds, normals=normals) for v in ("front", "three_quarter")], gap=0)
 
 
 def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray | None = None
@@ -401,14 +422,26 @@ def _preview_tris(components: tuple, rest: np.ndarray | None) -> np.ndarray:
     from .io.obj import triangulate
     from .meshops.sampling import decimate
 
+    from .interior.fit import IRIS_POLYS
+    from .render import _rotation
+
+    cameras = np.stack([_rotation(v).T @ [0.0, 0.0, 1.0] for v in PREVIEW_VIEWS])  # towards each camera
     out = []
     for c in components:
         tris = triangulate(c.polys)
         share = PREVIEW_DECIMATE.get(c.name)
-        if share is not None and rest is not None:
+        if rest is not None and share is not None:
             used, local = np.unique(tris, return_inverse=True)
             d = decimate(np.asarray(rest)[used], local.reshape(-1, 3), max(4, int(len(used) * share)))
             tris = used[d.kept][d.tris]
+        elif rest is not None and c.name in IRIS_POLYS:
+            sclera = np.asarray(c.polys)[np.asarray(c.poly_index) < IRIS_POLYS[c.name][0]]
+            tris = triangulate(sclera)
+            x = np.asarray(rest)
+            centre = x[np.unique(tris)].mean(0)
+            radial = x[tris].mean(1) - centre
+            radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+            tris = tris[(radial @ cameras.T).max(1) > -PREVIEW_EYE_MARGIN]
         out.append(tris)
     tris = np.concatenate(out)
     tris.flags.writeable = False

@@ -246,6 +246,33 @@ def test_training_writes_checkpoints_and_resumes(tmp_path):
     assert sample_albedo(G, 2, 0).shape == (2, 16, 32, 3)
 
 
+def test_mean_base_starts_from_the_average_map_and_is_kept(tmp_path):
+    """--mean-base: the output is the training maps' mean plus the synthesis; the mean is set
+    when training starts, saved with the weights and kept on --resume."""
+    cfg = GanConfig(**{**TINY.to_json(), "mean_base": True})
+    G = Generator(cfg)
+    z = torch.randn(2, cfg.z_dim)
+    with torch.no_grad():
+        plain = G(z, noise="const")
+        G.base.fill_(0.25)
+        assert torch.allclose(G(z, noise="const"), plain + 0.25)
+    data = fake_albedo_set(tmp_path / "set", count=4, tile_px=16, stack_px=16)
+    train = GanTrainConfig(batch_size=4, kimg=0.008, grid_count=4, r1_interval=2, ada_interval=1, ada_kimg=0.1)
+    out = tmp_path / "run"
+    train_texture_gan(data, out, cfg, train, progress=False)
+    stack = np.load(data / "train_16.npy")
+    mean = torch.from_numpy(stack).permute(0, 3, 1, 2).float().div(127.5).sub(1.0).mean(0, keepdim=True)
+    G = load_texture_gan(out)
+    assert torch.allclose(G.base, mean, atol=1e-6)
+    with torch.no_grad():
+        maps = G(torch.randn(8, cfg.z_dim), noise="const")
+    assert (maps - mean).abs().mean() < (maps - mean.mean()).abs().mean()  # the layout, not a flat colour
+    more = GanTrainConfig(**{**train.to_json(), "kimg": 0.016})
+    train_texture_gan(data, out, cfg, more, resume=True, progress=False)
+    assert torch.allclose(load_texture_gan(out).base, mean, atol=1e-6)
+    assert "base" not in Generator(TINY).state_dict()  # earlier weights load as they were
+
+
 def test_training_refuses_a_set_of_the_wrong_size(tmp_path):
     data = fake_albedo_set(tmp_path / "set", count=2, tile_px=8)
     with pytest.raises(BadInputError, match="8 px per tile"):

@@ -131,13 +131,16 @@ def register(root: click.Group) -> None:
     @click.option("--ada-kimg", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
                   help="Thousand images for p to move by 1.")
     @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+    @click.option("--mean-base", is_flag=True,
+                  help="Generate maps as the training maps' mean plus what the network adds (docs/textures.md).")
     @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
     @click.option("--sample-minutes", type=click.FloatRange(min=0), default=5.0, show_default=True)
     @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
     @click.option("--dry-run", is_flag=True, help="Print the resolved options as JSON and stop.")
     @user_errors
     def train_texture(data, out, height, latent, mapping_layers, channel_base, channel_max, kimg, minutes, batch_size,
-                      lr, gamma, ada, ada_target, ada_kimg, seed, checkpoint_minutes, sample_minutes, resume, dry_run):
+                      lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, checkpoint_minutes, sample_minutes, resume,
+                      dry_run):
         """Train the StyleGAN2-ADA-style texture generator on an albedo set.
 
         Writes weights.safetensors + config.json (the EMA generator) every --checkpoint-minutes,
@@ -152,7 +155,7 @@ def register(root: click.Group) -> None:
         from .train_gan import GanTrainConfig, train_texture_gan
 
         arch = GanConfig(height=height, width=2 * height, z_dim=latent, w_dim=latent, mapping_layers=mapping_layers,
-                         channel_base=channel_base, channel_max=channel_max)
+                         channel_base=channel_base, channel_max=channel_max, mean_base=mean_base)
         cfg = GanTrainConfig(batch_size=batch_size, lr=lr, kimg=kimg, max_minutes=minutes, r1_gamma=gamma, ada=ada,
                              ada_target=ada_target, ada_kimg=ada_kimg, seed=seed,
                              checkpoint_minutes=checkpoint_minutes, sample_minutes=sample_minutes)

@@ -61,6 +61,10 @@ class GanConfig:
     base_h:           height of the learned constant (its width is base_h x aspect)
     mapping_lr_mul:   learning-rate multiplier of the mapping network
     mbstd_group:      minibatch standard-deviation group size in the discriminator
+    mean_base:        add a fixed image, the training maps' mean (set when training starts, kept
+                      in the weights as ``base``), to the synthesis output: the network learns
+                      how a map differs from the average atlas, whose layout (lips, brows,
+                      hairline) it then has from the first step instead of after ~10^5 images
     """
 
     height: int = 128
@@ -73,6 +77,7 @@ class GanConfig:
     base_h: int = 4
     mapping_lr_mul: float = 0.01
     mbstd_group: int = 4
+    mean_base: bool = False
 
     def __post_init__(self):
         if self.width % self.height or self.width < self.height:
@@ -289,6 +294,8 @@ class Generator(nn.Module):
         # w indices: block 0 uses [0, 1]; block j >= 1 uses [2j - 1, 2j, 2j + 1] (to-RGB shares the next conv's w).
         self.num_ws = 2 * len(blocks)
         self.mapping = MappingNetwork(cfg, self.num_ws)
+        if cfg.mean_base:
+            self.register_buffer("base", torch.zeros(1, 3, cfg.height, cfg.width))
 
     def noise_shapes(self) -> list[tuple[int, int]]:
         """(H, W) of each noise input, in layer order."""
@@ -312,7 +319,7 @@ class Generator(nn.Module):
             x, img = b(x, img, ws[:, w_index: w_index + b.num_conv + 1], noises)
             layer += b.num_conv
             w_index += b.num_conv
-        return img
+        return img + self.base if self.cfg.mean_base else img
 
     def forward(self, z, psi: float = 1.0, noise=None, update_avg_beta: float | None = None):
         """z: (N, z_dim) -> (N, 3, height, width)."""

@@ -250,7 +250,14 @@ def train_texture_gan(data, out, arch: GanConfig = GanConfig(), cfg: GanTrainCon
     if len(images) < 2:
         raise BadInputError("needs at least 2 maps", path=dataset.path)
     out = runs.ensure_dir(out)
-    s = restore(out, arch, cfg) if runs.check_run_folder(out, resume) else build_state(arch, cfg)
+    if runs.check_run_folder(out, resume):
+        s = restore(out, arch, cfg)
+    else:
+        s = build_state(arch, cfg)
+        if arch.mean_base:  # the average atlas, in the networks' range; restored with the weights on --resume
+            mean = runs.to_model_range(images).mean(0, keepdim=True)
+            for g in (s.G, s.G_ema):
+                g.base.copy_(mean)
     total = math.inf if cfg.kimg is None else cfg.kimg * 1000
     bar = tqdm(total=None if cfg.kimg is None else int(total), initial=min(s.nimg, int(total)) if cfg.kimg else s.nimg,
                unit="img", desc="texture GAN", disable=not progress)
