@@ -58,7 +58,7 @@ def main() -> None:
 
     from facegen import kit
     from facegen.assets.expressions import expression_deltas, head_expression_deltas
-    from facegen.assets.writer import write_asset, write_head_asset
+    from facegen.assets.writer import head_normals, write_asset, write_head_asset
     from facegen.heads import thumbnail
     from facegen.data.ict import identity_weights
     from facegen.interior import complete_head, kit_head, load_interior_model
@@ -233,7 +233,9 @@ def main() -> None:
             (tmp / f"{sub}{i}").mkdir()
         f32 = f.astype(np.float32)
         thumb_skin.append(timed(lambda: thumbnail(template, f, albedo_img), 1)[0])
-        thumb_head.append(timed(lambda: thumbnail(template, f, albedo_img, h, mats, rest=model.neutral), 1)[0])
+        nrm = head_normals(h)  # computed once per asset, counted in the writer (which takes it in facegen sample)
+        thumb_head.append(timed(lambda: thumbnail(template, f, albedo_img, h, mats, rest=model.neutral,
+                                                  normals=nrm), 1)[0])
         w_skin.append(timed(lambda: write_asset(tmp / f"s{i}", "a", template, f32, albedo), 1)[0])
         w_head.append(timed(lambda: write_head_asset(tmp / f"h{i}", "a", h, albedo, materials=mats), 1)[0])
         w_head_skin.append(timed(lambda: write_head_asset(tmp / f"hs{i}", "a", skin_only_head(f), albedo), 1)[0])
@@ -244,19 +246,14 @@ def main() -> None:
         w_head_m.append(timed(lambda: write_head_asset(tmp / f"hm{i}", "a", h, albedo, materials=mats,
                                                        morph_targets=tg[0]), 1)[0])
     size = lambda d: sum(p.stat().st_size for p in d.iterdir())  # noqa: E731
-    cost["complete_head_ms"] = summary_ms(fits)
-    cost["complete_head_without_resolve_ms"] = summary_ms(fits_plain)
-    cost["interior_materials_ms"] = summary_ms(maps)
-    cost["eyes_image_ms"] = summary_ms(eyes_paint)
-    cost["eyes_png_ms"] = summary_ms(eyes_png)
-    cost["write_asset_skin_only_ms"] = summary_ms(w_skin)
-    cost["write_head_asset_ms"] = summary_ms(w_head)
-    cost["write_head_asset_skin_component_only_ms"] = summary_ms(w_head_skin)
-    cost["write_asset_skin_only_53_targets_ms"] = summary_ms(w_skin_m)
-    cost["head_morph_targets_ms"] = summary_ms(targets_ms)
-    cost["thumbnail_skin_ms"] = summary_ms(thumb_skin)
-    cost["thumbnail_head_ms"] = summary_ms(thumb_head)
-    cost["write_head_asset_53_targets_ms"] = summary_ms(w_head_m)
+    for key, times in (("complete_head_ms", fits), ("complete_head_without_resolve_ms", fits_plain),
+                       ("interior_materials_ms", maps), ("eyes_image_ms", eyes_paint), ("eyes_png_ms", eyes_png),
+                       ("write_asset_skin_only_ms", w_skin), ("write_head_asset_ms", w_head),
+                       ("write_head_asset_skin_component_only_ms", w_head_skin),
+                       ("write_asset_skin_only_53_targets_ms", w_skin_m), ("head_morph_targets_ms", targets_ms),
+                       ("thumbnail_skin_ms", thumb_skin), ("thumbnail_head_ms", thumb_head),
+                       ("write_head_asset_53_targets_ms", w_head_m)):
+        cost[key] = summary_ms(times)
     med = lambda k: cost[k]["median_ms"]  # noqa: E731
     interior = med("complete_head_ms") + med("interior_materials_ms")
     thumbs = med("thumbnail_head_ms") - med("thumbnail_skin_ms")

@@ -363,11 +363,11 @@ def thumbnail(template, verts: np.ndarray, albedo: np.ndarray, head=None, materi
     colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
     rverts, rtris = verts, template.tris
     if head is not None:
-        rverts, rtris, colors = head_preview(head, colors, materials, rest=rest)
         if normals is None:
             from .assets.writer import head_normals
 
             normals = head_normals(head)
+        rverts, rtris, colors, normals = head_preview(head, colors, materials, rest=rest, normals=normals)
     elif normals is None:
         normals = vertex_normals(rverts, rtris)  # once for both views
     bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
@@ -375,12 +375,13 @@ def thumbnail(template, verts: np.ndarray, albedo: np.ndarray, head=None, materi
                                 bounds=bounds, normals=normals) for v in ("front", "three_quarter")], gap=0)
 
 
-def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(verts, tris, colours) of a complete head for the vertex-colour renderer: the skin in its
-    albedo, each opaque interior part in its map's colours (translucent films are left out);
-    with ``rest`` (the model's rest positions of every head vertex), the PREVIEW_DECIMATE parts
-    with fewer triangles."""
+def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray | None = None,
+                 normals: np.ndarray | None = None) -> tuple:
+    """(verts, tris, colours, normals or None) of a complete head for the vertex-colour
+    renderer, only the vertices drawn: the skin in its albedo, each opaque interior part in its
+    map's colours (translucent films are left out); with ``rest`` (the model's rest positions of
+    every head vertex), less of what the views cannot show (PREVIEW_DECIMATE, eyeballs).
+    ``normals``: (V, 3) of the whole head, returned for the vertices drawn."""
     colors = np.full((len(head.verts), 3), 0.5)
     colors[: len(skin_colors)] = skin_colors
     by_name = {m.name: m for m in materials}
@@ -404,21 +405,25 @@ def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray |
         key = (shown, None if rest is None else id(rest))
         hash(key)
     except TypeError:  # unhashable stand-in components
-        return head.verts, _preview_tris(shown, rest), colors
-    hit = _PREVIEW_TRIS.get(key)
-    if hit is None or hit[0] is not rest:
-        if len(_PREVIEW_TRIS) >= 8:
-            _PREVIEW_TRIS.pop(next(iter(_PREVIEW_TRIS)))
-        hit = _PREVIEW_TRIS[key] = (rest, _preview_tris(shown, rest))  # holds rest: its id stays its own
-    return head.verts, hit[1], colors
+        used, tris = _preview_tris(shown, rest)
+    else:
+        hit = _PREVIEW_TRIS.get(key)
+        if hit is None or hit[0] is not rest:
+            if len(_PREVIEW_TRIS) >= 8:
+                _PREVIEW_TRIS.pop(next(iter(_PREVIEW_TRIS)))
+            hit = _PREVIEW_TRIS[key] = (rest, *_preview_tris(shown, rest))  # holds rest: its id stays its own
+        used, tris = hit[1], hit[2]
+    verts = np.asarray(head.verts)
+    return verts[used], tris, colors[used], None if normals is None else np.asarray(normals)[used]
 
 
 _PREVIEW_TRIS: dict = {}
 
 
-def _preview_tris(components: tuple, rest: np.ndarray | None) -> np.ndarray:
-    """The triangles of the components shown, PREVIEW_DECIMATE ones decimated on ``rest``
-    (cached by head_preview: a model's components and rest shape are shared by its heads)."""
+def _preview_tris(components: tuple, rest: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(the head vertices drawn, the triangles on them) of the components shown,
+    PREVIEW_DECIMATE ones decimated on ``rest`` and eyeballs cut to their camera side (cached
+    by head_preview: a model's components and rest shape are shared by its heads)."""
     from .io.obj import triangulate
     from .meshops.sampling import decimate
 
@@ -443,9 +448,11 @@ def _preview_tris(components: tuple, rest: np.ndarray | None) -> np.ndarray:
             radial /= np.linalg.norm(radial, axis=1, keepdims=True)
             tris = tris[(radial @ cameras.T).max(1) > -PREVIEW_EYE_MARGIN]
         out.append(tris)
-    tris = np.concatenate(out)
-    tris.flags.writeable = False
-    return tris
+    used, local = np.unique(np.concatenate(out), return_inverse=True)
+    tris = local.reshape(-1, 3)
+    for arr in (used, tris):
+        arr.flags.writeable = False
+    return used, tris
 
 
 _MAP_COLORS: dict = {}
@@ -458,7 +465,9 @@ def _map_colors(comp, texture_png: bytes, n_verts: int) -> tuple[np.ndarray, np.
     from .texture.atlas import sample_bilinear
 
     key = (comp.name, n_verts, hashlib.sha256(texture_png).digest())
-    if key not in _MAP_COLORS:
+    if key in _MAP_COLORS:
+        _MAP_COLORS[key] = _MAP_COLORS.pop(key)  # most recently used last: an item's eyes do not push out the static maps
+    else:
         img = _decode_png(texture_png)[..., :3].astype(np.float64) / 255.0
         corners = comp.polys >= 0
         v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]
