@@ -209,6 +209,20 @@ def test_same_inputs_same_bytes(template, tmp_path):
     assert sorted(p.name for p in (tmp_path / "a").iterdir()) == sorted(first)
 
 
+def test_skin_obj_is_the_whole_mesh_written_by_obj_bytes(template):
+    """The skin OBJ keeps its topology lines per template; they are what obj_bytes writes for
+    the whole mesh (two faces in turn, so the second comes from the kept part)."""
+    from facegen.assets.writer import _header
+    from facegen.io.obj import PolyMesh, obj_bytes
+
+    uv = np.asarray(template.uvs, dtype=np.float64) * np.array([0.5, 1.0])
+    for seed in (0, 1):
+        verts = _perturbed(template, seed)
+        mesh = PolyMesh(verts=verts, polys=template.polys, uvs=uv, poly_uvs=template.poly_uvs)
+        want = obj_bytes(mesh, header=_header("f", ["h"]), mtl_name="f.mtl", material="skin")
+        assert obj_asset_bytes(template, verts, asset_id="f", header_lines=["h"])[0] == want
+
+
 def test_bad_input_is_refused_and_nothing_written(template, tmp_path):
     verts = _perturbed(template)
     bad = verts.copy()

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..errors import BadInputError
 from ..io.atomic import atomic_write_bytes
-from ..io.obj import PolyMesh, face_lines, fixed_lines, mtl_bytes, obj_bytes, triangulate
+from ..io.obj import face_lines, fixed_lines, mtl_bytes, triangulate
 from ..render import vertex_normals
 
 MATERIAL = "skin"
@@ -149,10 +149,37 @@ def obj_asset_bytes(template, verts_mm, *, asset_id: str, header_lines: Sequence
     """
     asset_id = _checked_id(asset_id)
     v = _checked_verts(template, verts_mm, "verts_mm")
-    uv = np.asarray(template.uvs, dtype=np.float64) * np.array([0.5, 1.0])
-    mesh = PolyMesh(verts=v, polys=template.polys, uvs=uv, poly_uvs=template.poly_uvs)
-    obj = obj_bytes(mesh, header=_header(asset_id, header_lines), mtl_name=f"{asset_id}.mtl", material=MATERIAL)
+    text = "".join(f"# {line}\n" if line else "#\n" for line in _header(asset_id, header_lines).splitlines())
+    text += f"mtllib {asset_id}.mtl\n"
+    obj = text.encode("utf-8") + fixed_lines("v", v) + _per_template(_skin_obj_tail, template)
     return obj, mtl_bytes(MATERIAL, f"{asset_id}_albedo.png")
+
+
+def _skin_obj_tail(template) -> bytes:
+    """What follows a face's ``v`` lines in its OBJ (topology only): ``vt`` (u / 2, v),
+    ``usemtl skin`` and the ``f v/vt`` lines, as obj_bytes writes them."""
+    uv = np.asarray(template.uvs, dtype=np.float64) * np.array([0.5, 1.0])
+    text = fixed_lines("vt", uv).decode("ascii") + f"usemtl {MATERIAL}\n"
+    return (text + face_lines(template.polys, template.poly_uvs, {}, MATERIAL)).encode("ascii")
+
+
+_TEMPLATE_CACHE: dict = {}
+
+
+def _per_template(fn, template):
+    """fn(template), kept for the last few templates (by identity; unhashable stand-ins are
+    computed every time)."""
+    try:
+        key = (fn.__name__, template)
+        hash(key)
+    except TypeError:
+        return fn(template)
+    hit = _TEMPLATE_CACHE.get(key)
+    if hit is None:
+        if len(_TEMPLATE_CACHE) >= 16:
+            _TEMPLATE_CACHE.pop(next(iter(_TEMPLATE_CACHE)))
+        hit = _TEMPLATE_CACHE[key] = fn(template)
+    return hit
 
 
 # --------------------------------------------------------------------------- glTF
@@ -213,7 +240,7 @@ def glb_bytes(template, verts_mm, albedo_png: bytes, *, name: str, morph_targets
     v = _checked_verts(template, verts_mm, "verts_mm")
     png = _checked_png(albedo_png)
     targets = _checked_targets(template, morph_targets)
-    vert_index, uv, tris = split_seams(template)
+    vert_index, uv, tris = _per_template(split_seams, template)
 
     # Normals on the unsplit mesh, then copied to every split copy: no crease along UV seams.
     normals = vertex_normals(v, np.asarray(template.tris)).astype(np.float64)[vert_index]
