@@ -254,8 +254,12 @@ def test_mean_base_starts_from_the_average_map_and_is_kept(tmp_path):
     z = torch.randn(2, cfg.z_dim)
     with torch.no_grad():
         plain = G(z, noise="const")
+        assert not plain.any()  # an untrained generator gives the base itself (to-RGB weights start at 0)
+        for p in G.parameters():
+            p.add_(0.01)
+        plain = G(z, noise="const")
         G.base.fill_(0.25)
-        assert torch.allclose(G(z, noise="const"), plain + 0.25)
+        assert plain.abs().max() > 0 and torch.allclose(G(z, noise="const"), plain + 0.25)
     data = fake_albedo_set(tmp_path / "set", count=4, tile_px=16, stack_px=16)
     train = GanTrainConfig(batch_size=4, kimg=0.008, grid_count=4, r1_interval=2, ada_interval=1, ada_kimg=0.1)
     out = tmp_path / "run"

@@ -296,6 +296,11 @@ class Generator(nn.Module):
         self.mapping = MappingNetwork(cfg, self.num_ws)
         if cfg.mean_base:
             self.register_buffer("base", torch.zeros(1, 3, cfg.height, cfg.width))
+            # Start from the mean map itself: the to-RGB weights begin at zero (they get gradients
+            # from the first step), else the untrained synthesis' saturated colours swamp the base.
+            with torch.no_grad():
+                for b in self.blocks:
+                    b.torgb.conv.weight.zero_()
 
     def noise_shapes(self) -> list[tuple[int, int]]:
         """(H, W) of each noise input, in layer order."""
