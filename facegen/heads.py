@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .blas import controller as blas_controller
 from .errors import BadInputError
 from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
 
@@ -238,7 +239,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same bits in every worker (see the module docstring)
-    blas = _blas_controller().limit(limits=1, user_api="blas")
+    blas = blas_controller().limit(limits=1, user_api="blas")
     try:
         t = {}
         clock = time.perf_counter()
@@ -332,15 +333,6 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     finally:
         blas.restore_original_limits()
         torch.set_num_threads(threads)
-
-
-@functools.lru_cache(maxsize=1)
-def _blas_controller():
-    """threadpoolctl's view of the loaded BLAS libraries, found once per process (finding them
-    costs more than setting their thread count)."""
-    from threadpoolctl import ThreadpoolController
-
-    return ThreadpoolController()
 
 
 # Previews leave out what the thumbnail's views cannot show, decided once on the model's rest

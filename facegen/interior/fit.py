@@ -287,6 +287,15 @@ def load_interior_model(src: str | os.PathLike | None = None) -> InteriorModel:
 
 @functools.lru_cache(maxsize=2)
 def _interior_model(folder: Path) -> InteriorModel:
+    from ..blas import one_thread
+
+    # One BLAS thread: the SVD's last bits depend on the thread count, and the float32 basis
+    # would carry them into every head (assets must not depend on the worker).
+    with one_thread():
+        return _build_interior_model(folder)
+
+
+def _build_interior_model(folder: Path) -> InteriorModel:
     mesh = kit.read_neutral(folder)
     neutral = np.asarray(mesh.verts, dtype=np.float64)
     if len(neutral) != KIT_VERTS or len(mesh.polys) != KIT_POLYS or mesh.uvs is None:

@@ -31,6 +31,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from .. import kit
+from ..blas import single_threaded
 from ..assets.writer import Material
 from ..io.images import png_bytes
 from ..io.obj import triangulate
@@ -226,6 +227,7 @@ class _EyeGeometry:
 
 
 @functools.lru_cache(maxsize=4)
+@single_threaded
 def _eye_geometry(model: InteriorModel, px: int) -> _EyeGeometry:
     name = "eyeball_left"
     comp = model.component(name)
@@ -342,6 +344,7 @@ def eyes_image(model: InteriorModel, look: InteriorLook, px: int = EYES_PX) -> n
 
 
 @functools.lru_cache(maxsize=4)
+@single_threaded
 def teeth_gums_image(model: InteriorModel, px: int = STATIC_PX["teeth_gums"]) -> np.ndarray:
     """(px, 2 px, 3) uint8: gums and tongue (left), teeth (right). Gums are pinker within 3 mm
     of a tooth, the tongue and floor redder, both darker towards the throat; enamel is whiter
@@ -368,6 +371,7 @@ def teeth_gums_image(model: InteriorModel, px: int = STATIC_PX["teeth_gums"]) ->
 
 
 @functools.lru_cache(maxsize=4)
+@single_threaded
 def sockets_image(model: InteriorModel, px: int = STATIC_PX["sockets"]) -> np.ndarray:
     """(px, px, 3) uint8: mouth socket mucosa darkening with depth behind the lips (throat
     dark), eye sockets a conjunctiva pink darkening behind the eyelid margin."""
@@ -388,6 +392,7 @@ def sockets_image(model: InteriorModel, px: int = STATIC_PX["sockets"]) -> np.nd
 
 
 @functools.lru_cache(maxsize=4)
+@single_threaded
 def eye_occlusion_image(model: InteriorModel, px: int = STATIC_PX["eye_occlusion"]) -> np.ndarray:
     """(px, px, 4) uint8: a dark film whose alpha falls off away from the eyelids (the contact
     shadow a real lid casts on the eye)."""
@@ -466,6 +471,7 @@ def eyelashes_image(model: InteriorModel, px: int = STATIC_PX["eyelashes"]) -> n
 
 
 @functools.lru_cache(maxsize=8)
+@single_threaded
 def _static_png(model: InteriorModel, which: str, px: int) -> bytes:
     image = {"teeth_gums": teeth_gums_image, "sockets": sockets_image, "eye_occlusion": eye_occlusion_image,
              "eyelashes": eyelashes_image}[which](model, px)
