@@ -17,6 +17,7 @@ import argparse
 import json
 import statistics
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -104,18 +105,51 @@ def picture(template, train_srgb, gen_srgb, path) -> None:
 def run_record(folder: Path) -> dict:
     cfg = json.loads((folder / "config.json").read_text())
     return {"progress": cfg.get("progress", {}), "train": cfg.get("train", {}), "params": cfg.get("params", {}),
-            "data": cfg.get("data", {}), "torch": cfg.get("torch_version")}
+            "data": cfg.get("data", {}), "torch": cfg.get("torch_version"), "gan": cfg.get("gan", {})}
 
 
 KIT_NOTICE = ("Trained on procedural albedo maps in the UV layout of the ICT-FaceKit head model "
               "(MIT License, Copyright (c) 2020 USC Institute for Creative Technologies).")
 
 
-def gan_card(r: dict, rec: dict, folder: Path) -> str:
+def gan_verdict(r: dict, rec: dict) -> str:
+    """The card's verdict, from the numbers."""
+    q = r["quality"]
+    f, c, t, m = q["fid_features"], q["fid_region_lab"], q["tones"], q["nearest_train"]
+    kimg = rec["progress"].get("kimg", 0)
+    ff = f["generated_vs_heldout"] / max(f["floor_train_vs_heldout"], 1e-9)
+    fc = c["generated_vs_heldout"] / max(c["floor_train_vs_heldout"], 1e-9)
+    out = [f"Under-trained: {kimg:.0f} thousand images is a few percent of what a StyleGAN needs."]
+    if rec["gan"].get("mean_base"):
+        out.append("With the mean base (docs/textures.md) every map has the atlas's layout — lips, brows, eyelids, "
+                   "hairline and scalp where the training maps have them — from the first step; what the network "
+                   "adds to it is still blotchy.")
+    else:
+        out.append("The generated maps do not have the atlas's layout — no lips, brows, hairline or beard where "
+                   "the atlas has them, a mottled texture instead.")
+    out.append(f"The Fréchet distances are {ff:.0f}x and {fc:.0f}x their floors; the maps hit "
+               f"{t['coverage']:.0%} of the training set's tone bins.")
+    if m["median_ratio"] >= 1:
+        out.append(f"Generated maps sit no closer to their nearest training map than held-out ones do (median "
+                   f"ratio {m['median_ratio']:.2f})" + ("; with distances this large that says they are unlike "
+                                                         "every training map, not that they are novel faces."
+                                                         if m["median_ratio"] > 3 else "."))
+    else:
+        out.append(f"Generated maps sit closer to their nearest training map than held-out ones do (median ratio "
+                   f"{m['median_ratio']:.2f}): a sign of memorization.")
+    out.append(f"The seam target is met by the seam blending, not by the network ({q['seams_raw']['ratio']:.1f} "
+               "before it).")
+    out.append("Train it on a GPU (`facegen train texture --resume` continues this run's state if it is kept) "
+               "before relying on it; `textures: {source: procedural}` is the alternative meanwhile.")
+    return "\n".join(textwrap.wrap(" ".join(out), 100))
+
+
+def gan_card(r: dict, rec: dict, folder: Path, note: str = "") -> str:
     q, s = r["quality"], r["speed"]
     f, c, t, m, se = q["fid_features"], q["fid_region_lab"], q["tones"], q["nearest_train"], q["seams"]
     p = rec["progress"]
     size = (folder / "weights.safetensors").stat().st_size / 1e6
+    base = "; mean base (`--mean-base`)" if rec["gan"].get("mean_base") else ""
     return f"""# texture-gan: StyleGAN2-ADA-style albedo atlas generator
 
 Random albedo atlases (both UDIM tiles of the ICT skin side by side) at 256 x 128, upscaled by
@@ -124,9 +158,9 @@ Random albedo atlases (both UDIM tiles of the ICT skin side by side) at 256 x 12
 | | |
 |---|---|
 | data | `facegen data albedo --count 300 --seed 0` (procedural, chromophore skin model), shrunk to 128 px per tile |
-| generator | {rec['params'].get('generator', 0):,} parameters (mapping 4 x 128, synthesis 4x8 .. 128x256, channels <= 128); discriminator {rec['params'].get('discriminator', 0):,} |
+| generator | {rec['params'].get('generator', 0):,} parameters (mapping 4 x 128, synthesis 4x8 .. 128x256, channels <= 128{base}); discriminator {rec['params'].get('discriminator', 0):,} |
 | recipe | batch {rec['train'].get('batch_size')}, Adam lr {rec['train'].get('lr')}, betas (0, 0.99), R1 gamma {rec['train'].get('r1_gamma')} every {rec['train'].get('r1_interval')}, style mixing {rec['train'].get('style_mixing')}, EMA {rec['train'].get('ema_kimg')} kimg, ADA target {rec['train'].get('ada_target')} ({rec['train'].get('ada_kimg')} kimg speed) |
-| training | {p.get('kimg', 0):.1f} kimg ({p.get('step', 0)} steps) in {p.get('seconds', 0) / 60:.0f} min on this 2-core CPU ({r['cpu']}), torch {rec['torch']}, one thread, beside the upscaler's training for its first 40 min; final ADA p {p.get('augment_p', 0):.3f} |
+| training | {p.get('kimg', 0):.1f} kimg ({p.get('step', 0)} steps) in {p.get('seconds', 0) / 60:.0f} min on this 2-core CPU ({r['cpu']}), torch {rec['torch']}, one thread{note}; final ADA p {p.get('augment_p', 0):.3f} |
 | weights | `weights.safetensors` (the EMA generator), {size:.1f} MB float32 |
 
 ## Numbers (`benchmarks/textures.py`, results in `benchmarks/results/textures.json`)
@@ -149,15 +183,7 @@ Tone histograms (10-degree ITA bins): `tones` in the results file. Picture: docs
 
 ## Verdict
 
-Under-trained. {p.get('kimg', 0):.0f} thousand images is a few percent of what a StyleGAN needs: the
-generated maps have the training set's skin tones ({t['coverage']:.0%} of its tone bins) but not its
-layout — no lips, brows, hairline or beard where the atlas has them, a mottled texture instead —
-so the Fréchet distances are {f['generated_vs_heldout'] / max(f['floor_train_vs_heldout'], 1e-9):.0f}x and
-{c['generated_vs_heldout'] / max(c['floor_train_vs_heldout'], 1e-9):.0f}x their floors, and the maps are far from every training
-map (the memorization ratio is large for that reason, not because they are novel faces). The
-seam target is met by the seam blending, not by the network ({q['seams_raw']['ratio']:.1f} before it).
-Train it on a GPU (`facegen train texture --resume` continues this run's state if it is kept)
-before relying on it; `textures: {{source: procedural}}` is the alternative meanwhile.
+{gan_verdict(r, rec)}
 
 ## Licence
 
@@ -220,11 +246,11 @@ def main() -> None:
     ap.add_argument("--picture", type=Path)
     ap.add_argument("--cards", action="store_true", help="write MODEL_CARD.md in both model folders")
     ap.add_argument("--cards-only", action="store_true", help="rewrite the cards from an existing --out file")
+    ap.add_argument("--gan-note", default="", help="for the GAN card's training row, e.g. ', beside ...'")
     args = ap.parse_args()
     if args.cards_only:
         result = json.loads(args.out.read_text())
-        for folder, make in ((Path(args.gan), gan_card), (Path(args.upscaler), upscaler_card)):
-            (folder / "MODEL_CARD.md").write_text(make(result, run_record(folder), folder))
+        write_cards(args, result)
         return
 
     from facegen.template import load_template
@@ -258,9 +284,14 @@ def main() -> None:
     if args.picture:
         picture(template, to_srgb8(train[:4]), to_srgb8(gen[:4]), args.picture)
     if args.cards:
-        for folder, make in ((Path(args.gan), gan_card), (Path(args.upscaler), upscaler_card)):
-            (folder / "MODEL_CARD.md").write_text(make(result, run_record(folder), folder))
+        write_cards(args, result)
     print(f"wrote {args.out}")
+
+
+def write_cards(args, result: dict) -> None:
+    gan, up = Path(args.gan), Path(args.upscaler)
+    (gan / "MODEL_CARD.md").write_text(gan_card(result, run_record(gan), gan, args.gan_note))
+    (up / "MODEL_CARD.md").write_text(upscaler_card(result, run_record(up), up))
 
 
 if __name__ == "__main__":
