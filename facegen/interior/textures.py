@@ -70,6 +70,12 @@ THROAT_RGB = np.array([0.10, 0.03, 0.04])
 CONJUNCTIVA_RGB = np.array([0.80, 0.55, 0.52])
 
 
+def _built_once(fn):
+    """Cache an item-independent builder (per model and size), built on one BLAS thread so its
+    bits do not depend on the machine's thread count (facegen.blas)."""
+    return functools.lru_cache(maxsize=4)(single_threaded(fn))
+
+
 # --------------------------------------------------------------------------- the item's look
 
 
@@ -226,8 +232,7 @@ class _EyeGeometry:
     dark_px: np.ndarray  # image pixels of ``dark``
 
 
-@functools.lru_cache(maxsize=4)
-@single_threaded
+@_built_once
 def _eye_geometry(model: InteriorModel, px: int) -> _EyeGeometry:
     name = "eyeball_left"
     comp = model.component(name)
@@ -343,8 +348,7 @@ def eyes_image(model: InteriorModel, look: InteriorLook, px: int = EYES_PX) -> n
 # --------------------------------------------------------------------------- static maps
 
 
-@functools.lru_cache(maxsize=4)
-@single_threaded
+@_built_once
 def teeth_gums_image(model: InteriorModel, px: int = STATIC_PX["teeth_gums"]) -> np.ndarray:
     """(px, 2 px, 3) uint8: gums and tongue (left), teeth (right). Gums are pinker within 3 mm
     of a tooth, the tongue and floor redder, both darker towards the throat; enamel is whiter
@@ -370,8 +374,7 @@ def teeth_gums_image(model: InteriorModel, px: int = STATIC_PX["teeth_gums"]) ->
     return img
 
 
-@functools.lru_cache(maxsize=4)
-@single_threaded
+@_built_once
 def sockets_image(model: InteriorModel, px: int = STATIC_PX["sockets"]) -> np.ndarray:
     """(px, px, 3) uint8: mouth socket mucosa darkening with depth behind the lips (throat
     dark), eye sockets a conjunctiva pink darkening behind the eyelid margin."""
@@ -391,8 +394,7 @@ def sockets_image(model: InteriorModel, px: int = STATIC_PX["sockets"]) -> np.nd
     return img
 
 
-@functools.lru_cache(maxsize=4)
-@single_threaded
+@_built_once
 def eye_occlusion_image(model: InteriorModel, px: int = STATIC_PX["eye_occlusion"]) -> np.ndarray:
     """(px, px, 4) uint8: a dark film whose alpha falls off away from the eyelids (the contact
     shadow a real lid casts on the eye)."""
