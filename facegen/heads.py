@@ -364,7 +364,7 @@ def thumbnail(template, verts: np.ndarray, albedo: np.ndarray, head=None, materi
         normals = vertex_normals(rverts, rtris)  # once for both views
     bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
     return side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
-                                bounds=bounds, normals=normals) for v in ("front", "three_quarter")], gap=0)
+                                bounds=bounds, normals=normals) for v in PREVIEW_VIEWS], gap=0)
 
 
 def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray | None = None,

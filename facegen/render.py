@@ -73,13 +73,19 @@ def _context():
     return ctx, prog
 
 
-def vertex_normals(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals. verts (V, 3), tris (T, 3) -> (V, 3) float32."""
+def normal_sums(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """(V, 3) float64: per vertex, the sum of its triangles' cross products (twice their
+    area-weighted normals), by bincount; vertices without triangles get 0."""
     v = np.asarray(verts, dtype=np.float64)
     tris = np.asarray(tris)
     fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
     idx = tris.ravel()
-    n = np.stack([np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v)) for k in range(3)], 1)
+    return np.stack([np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v)) for k in range(3)], 1)
+
+
+def vertex_normals(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals. verts (V, 3), tris (T, 3) -> (V, 3) float32."""
+    n = normal_sums(verts, tris)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return (n / np.where(length > 0, length, 1.0)).astype(np.float32)
 

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import BadInputError
 from ..io.atomic import atomic_write_bytes
 from ..io.obj import face_lines, fixed_lines, mtl_bytes, triangulate
-from ..render import vertex_normals
+from ..render import normal_sums, vertex_normals
 
 MATERIAL = "skin"
 ROUGHNESS = 0.6
@@ -151,7 +151,7 @@ def obj_asset_bytes(template, verts_mm, *, asset_id: str, header_lines: Sequence
     v = _checked_verts(template, verts_mm, "verts_mm")
     text = "".join(f"# {line}\n" if line else "#\n" for line in _header(asset_id, header_lines).splitlines())
     text += f"mtllib {asset_id}.mtl\n"
-    obj = text.encode("utf-8") + fixed_lines("v", v) + _per_template(_skin_obj_tail, template)
+    obj = text.encode("utf-8") + fixed_lines("v", v) + _per_components(_skin_obj_tail, template)
     return obj, mtl_bytes(MATERIAL, f"{asset_id}_albedo.png")
 
 
@@ -162,24 +162,6 @@ def _skin_obj_tail(template) -> bytes:
     text = fixed_lines("vt", uv).decode("ascii") + f"usemtl {MATERIAL}\n"
     return (text + face_lines(template.polys, template.poly_uvs, {}, MATERIAL)).encode("ascii")
 
-
-_TEMPLATE_CACHE: dict = {}
-
-
-def _per_template(fn, template):
-    """fn(template), kept for the last few templates (by identity; unhashable stand-ins are
-    computed every time)."""
-    try:
-        key = (fn.__name__, template)
-        hash(key)
-    except TypeError:
-        return fn(template)
-    hit = _TEMPLATE_CACHE.get(key)
-    if hit is None:
-        if len(_TEMPLATE_CACHE) >= 16:
-            _TEMPLATE_CACHE.pop(next(iter(_TEMPLATE_CACHE)))
-        hit = _TEMPLATE_CACHE[key] = fn(template)
-    return hit
 
 
 # --------------------------------------------------------------------------- glTF
@@ -240,7 +222,7 @@ def glb_bytes(template, verts_mm, albedo_png: bytes, *, name: str, morph_targets
     v = _checked_verts(template, verts_mm, "verts_mm")
     png = _checked_png(albedo_png)
     targets = _checked_targets(template, morph_targets)
-    vert_index, uv, tris = _per_template(split_seams, template)
+    vert_index, uv, tris = _per_components(split_seams, template)
 
     # Normals on the unsplit mesh, then copied to every split copy: no crease along UV seams.
     normals = vertex_normals(v, np.asarray(template.tris)).astype(np.float64)[vert_index]
@@ -499,11 +481,7 @@ def head_obj_bytes(head, *, asset_id: str, materials: Sequence[Material] = (), a
 
 def _fast_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (V, 3) float64 (bincount; vertices without area: +z)."""
-    fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
-    n = np.zeros_like(v)
-    idx = tris.ravel()
-    for k in range(3):
-        n[:, k] = np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v))
+    n = normal_sums(v, tris)
     length = np.linalg.norm(n, axis=1, keepdims=True)
     return np.where(length > 1e-12, n / np.where(length > 1e-12, length, 1.0), [0.0, 0.0, 1.0])
 
@@ -539,8 +517,8 @@ def _head_tris_uncached(components: tuple) -> np.ndarray:
 _COMPONENT_CACHE: dict = {}
 
 
-def _per_components(fn, components: tuple):
-    """fn(components), kept for the last few component tuples (a model's components are shared
+def _per_components(fn, components):
+    """fn(components), kept for the last few component tuples or templates (a model's are shared
     by all its heads; unhashable stand-ins are computed every time)."""
     try:
         key = (fn.__name__, components)
