@@ -25,7 +25,7 @@ from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
 HEADER = "units: millimetres; axes: +y up, +z forward (the face looks down +z), +x toward the subject's left"
 NAMED_STREAM = 1_000_000  # named faces draw their albedo and resampled parts from (seed, NAMED_STREAM + i)
 THUMB_PX = 256
-ALBEDO_PNG_LEVEL = 3  # zlib level of the 2k albedo: 0.2 s here, 2.2 MB (level 6 costs twice the time for ~3 %)
+ALBEDO_PNG_LEVEL = 2  # png_bytes level of the 2k albedo: igzip, 19 ms (zlib level 3 took 177 ms for 4 % less)
 
 
 def folder_hash(folder: Path) -> str:
@@ -339,7 +339,8 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
 # shape (``rest``), so a thumbnail depends only on its head: the teeth and gums, closed or inner
 # surfaces mostly hidden behind the lips, are decimated (to this share of their vertices); of an
 # eyeball only the sclera's side towards the cameras is drawn (the iris shell lies under it).
-PREVIEW_DECIMATE = {"teeth_upper": 0.2, "teeth_lower": 0.2, "gums_tongue": 0.2}
+PREVIEW_DECIMATE = {"teeth_upper": 0.2, "teeth_lower": 0.2, "gums_tongue": 0.2, "mouth_socket": 0.2,
+                    "eye_socket_left": 0.3, "eye_socket_right": 0.3}
 PREVIEW_VIEWS = ("front", "three_quarter")
 PREVIEW_EYE_MARGIN = 0.3  # keep sclera triangles facing a camera down to cos = -0.3 (eyes turn a little per head)
 
@@ -456,7 +457,9 @@ def _map_colors(comp, texture_png: bytes, n_verts: int) -> tuple[np.ndarray, np.
     decoded and sampled once."""
     from .texture.atlas import sample_bilinear
 
-    key = (comp.name, n_verts, hashlib.sha256(texture_png).digest())
+    from .assets.writer import sha256_hex
+
+    key = (comp.name, n_verts, sha256_hex(texture_png))
     if key in _MAP_COLORS:
         _MAP_COLORS[key] = _MAP_COLORS.pop(key)  # most recently used last: an item's eyes do not push out the static maps
     else:
@@ -479,9 +482,10 @@ _DECODED: dict = {}
 
 def _decode_png(data: bytes) -> np.ndarray:
     """Decoded PNG bytes; the interior's static maps (the same bytes for every head) decode once."""
+    from .assets.writer import sha256_hex
     from .io.images import read_image_bytes
 
-    key = hashlib.sha256(data).digest()
+    key = sha256_hex(data)
     if key not in _DECODED:
         if len(_DECODED) > 32:
             _DECODED.clear()

@@ -51,6 +51,9 @@ void main() {
 """
 
 
+SUPERSAMPLE = 2  # each output pixel averages SUPERSAMPLE x SUPERSAMPLE rendered samples
+
+
 @dataclass(frozen=True)
 class Camera:
     view: str = "front"
@@ -73,14 +76,29 @@ def _context():
     return ctx, prog
 
 
-def normal_sums(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
+def normal_sums(verts: np.ndarray, tris: np.ndarray, incidence=None) -> np.ndarray:
     """(V, 3) float64: per vertex, the sum of its triangles' cross products (twice their
-    area-weighted normals), by bincount; vertices without triangles get 0."""
+    area-weighted normals); vertices without triangles get 0. ``incidence``: the
+    vertex-by-triangle matrix of ``tris`` (incidence(tris, V)) when the caller keeps one,
+    which sums in a third of the time of bincount."""
     v = np.asarray(verts, dtype=np.float64)
     tris = np.asarray(tris)
-    fn = np.cross(v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]])
+    a = v[tris[:, 0]]
+    fn = np.cross(v[tris[:, 1]] - a, v[tris[:, 2]] - a)
+    if incidence is not None:
+        return incidence @ fn
     idx = tris.ravel()
     return np.stack([np.bincount(idx, weights=np.repeat(fn[:, k], 3), minlength=len(v)) for k in range(3)], 1)
+
+
+def incidence(tris: np.ndarray, n_verts: int):
+    """The (n_verts, T) sparse 0/1 matrix of which vertex each triangle uses (for normal_sums)."""
+    import scipy.sparse as sp
+
+    tris = np.asarray(tris)
+    rows = tris.ravel()
+    cols = np.repeat(np.arange(len(tris)), tris.shape[1])
+    return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(int(n_verts), len(tris)))
 
 
 def vertex_normals(verts: np.ndarray, tris: np.ndarray) -> np.ndarray:
@@ -143,8 +161,12 @@ def render(
     vbo = ctx.buffer(data.tobytes())
     ibo = ctx.buffer(tris.tobytes())
     vao = ctx.vertex_array(prog, [(vbo, "3f 3f 3f", "in_pos", "in_normal", "in_color")], ibo)
-    fbo = ctx.simple_framebuffer((camera.width, camera.height), components=3, samples=4)
-    resolve = ctx.simple_framebuffer((camera.width, camera.height), components=3)
+    # Antialiasing by rendering SUPERSAMPLE x larger and averaging: on llvmpipe this costs less
+    # than 4x MSAA (whose resolve dominates at thumbnail sizes: 17 against 24 ms at 256 px) and
+    # the same at 512 px, and it shades every sample.
+    s = SUPERSAMPLE
+    w, h = camera.width * s, camera.height * s
+    fbo = ctx.simple_framebuffer((w, h), components=3)
     try:
         fbo.use()
         ctx.enable(ctx.DEPTH_TEST)
@@ -152,13 +174,28 @@ def render(
         prog["mvp"].write(mvp.T.tobytes())
         prog["rot"].write(rot.astype(np.float32).T.tobytes())
         vao.render()
-        ctx.copy_framebuffer(resolve, fbo)
-        raw = resolve.read(components=3, alignment=1)
+        raw = fbo.read(components=3, alignment=1)
     finally:
-        for obj in (vao, vbo, ibo, fbo, resolve):
+        for obj in (vao, vbo, ibo, fbo):
             obj.release()
-    img = np.frombuffer(raw, dtype=np.uint8).reshape(camera.height, camera.width, 3)
-    return np.ascontiguousarray(img[::-1])
+    return _downsample(np.frombuffer(raw, dtype=np.uint8).reshape(h, w, 3), s)[::-1].copy()
+
+
+def _downsample(img: np.ndarray, s: int) -> np.ndarray:
+    """(H s, W s, 3) uint8 -> (H, W, 3) uint8, the rounded mean of each s x s block (rows first:
+    adding strided row views is ~7x faster than a 4-d sum)."""
+    h, w = img.shape[0] // s, img.shape[1] // s
+    rows = img.reshape(h, s, w * s * 3)
+    acc = rows[:, 0].astype(np.uint16)
+    for k in range(1, s):
+        acc += rows[:, k]
+    cols = acc.reshape(h, w, s, 3)
+    out = cols[:, :, 0].copy()
+    for k in range(1, s):
+        out += cols[:, :, k]
+    out += (s * s) // 2
+    out //= s * s
+    return out.astype(np.uint8)
 
 
 def side_by_side(images: list[np.ndarray], gap: int = 8, background: int = 255) -> np.ndarray:

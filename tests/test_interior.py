@@ -189,6 +189,26 @@ def test_lip_screen_changes_nothing(model, kit_identity, monkeypatch):
         assert np.array_equal(a.verts, b.verts) and a.lip_push_mm == b.lip_push_mm
 
 
+def test_resolve_bounds_skip_nothing_that_matters(model, kit_identity, monkeypatch):
+    """The resolution re-measures only rim points whose depth bound (last depth + distance the
+    piece moved since + BOUND_SLACK_MM) can still reach the target: on eyes and lips drawn into
+    the pieces (several steps each), the heads equal those of re-measuring every point."""
+    _, ref = kit_identity
+    rims = fit_mod._rim_vertices(model, 3)
+    skins = []
+    for back in (1.5, 3.0):
+        skin = ref[: kit.SKIN_VERTS].copy()
+        skin[rims["lips"], 2] -= back
+        skin[rims["eyelids_left"], 2] -= back / 2
+        skins.append(skin)
+    bounded = [complete_head(model, s) for s in skins]
+    monkeypatch.setattr(fit_mod, "BOUND_SLACK_MM", 1e9)  # every bound reaches: every point re-measured
+    full = [complete_head(model, s) for s in skins]
+    assert any(h.retreat_mm["lips"] > 1.0 for h in full) and any(h.retreat_mm["eyelids_left"] > 0.5 for h in full)
+    for a, b in zip(bounded, full):
+        assert np.array_equal(a.verts, b.verts) and a.retreat_mm == b.retreat_mm and a.lip_push_mm == b.lip_push_mm
+
+
 def test_refuses_other_topology(model, skin):
     with pytest.raises(BadInputError) as err:
         complete_head(model, skin[:-1])
@@ -400,12 +420,20 @@ def test_png_bytes_round_trip(tmp_path):
     from facegen.io.images import read_image
 
     rng = np.random.default_rng(0)
-    for shape in ((5, 7, 3), (4, 9, 4)):
+    for shape in ((5, 7, 3), (4, 9, 4), (64, 48, 3)):
         img = rng.integers(0, 256, shape, dtype=np.uint8)
-        data = textures.png_bytes(img)
-        assert np.array_equal(_decode_png(data), img)
-        (tmp_path / "x.png").write_bytes(data)
-        assert read_image(tmp_path / "x.png").shape == shape  # a real PNG for OpenImageIO too
+        img[: shape[0] // 2] //= 16  # some runs to compress
+        for level in (0, 1, 2, 3, 6, 9):  # 0-3 through igzip, 4-9 zlib
+            data = textures.png_bytes(img, level)
+            assert np.array_equal(_decode_png(data), img), level
+            (tmp_path / "x.png").write_bytes(data)
+            back = read_image(tmp_path / "x.png")  # a real PNG for OpenImageIO too (RGBA comes back premultiplied)
+            assert back.shape == shape and (shape[2] == 4 or np.array_equal(back, img))
+            assert data == textures.png_bytes(img, level)
+    for level in (-1, 10):
+        with pytest.raises(BadInputError) as err:
+            textures.png_bytes(img, level)
+        assert err.value.key == "level"
 
 
 def test_own_pngs_decode_as_openimageio_reads_them(tmp_path):

@@ -167,3 +167,25 @@ def test_parts_picture_shows_the_parts_where_they_are(template):
     pixel = front[row, col].astype(float)
     ratios = {name: np.abs(pixel / pixel.sum() - c / c.sum()).sum() for name, c in zip(template.parts.names, PART_COLORS)}
     assert min(ratios, key=ratios.get) == "nose"
+
+
+def test_render_downsample_is_the_rounded_block_mean():
+    from facegen.render import _downsample
+
+    rng = np.random.default_rng(3)
+    for s in (2, 3):
+        img = rng.integers(0, 256, (4 * s, 5 * s, 3), dtype=np.uint8)
+        want = np.floor(img.reshape(4, s, 5, s, 3).astype(float).mean((1, 3)) + 0.5).astype(np.uint8)
+        assert np.array_equal(_downsample(img, s), want)
+
+
+def test_normal_sums_with_incidence_equal_bincount(template):
+    from facegen.render import incidence, normal_sums
+
+    v = template.verts + np.random.default_rng(5).normal(0, 0.2, template.verts.shape)
+    tris = np.asarray(template.tris)
+    a = normal_sums(v, tris)
+    b = normal_sums(v, tris, incidence(tris, len(v)))
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+    unused = normal_sums(np.vstack([v, [[0.0, 0.0, 0.0]]]), tris, incidence(tris, len(v) + 1))
+    assert np.array_equal(unused[-1], [0.0, 0.0, 0.0])  # a vertex no triangle uses

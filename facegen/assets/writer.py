@@ -32,7 +32,8 @@ import numpy as np
 from ..errors import BadInputError
 from ..io.atomic import atomic_write_bytes
 from ..io.obj import face_lines, fixed_lines, mtl_bytes, triangulate
-from ..render import normal_sums, vertex_normals
+from ..meshops.geometry import check_finite
+from ..render import incidence, normal_sums, vertex_normals
 
 MATERIAL = "skin"
 ROUGHNESS = 0.6
@@ -363,6 +364,22 @@ class Material:
         return f"{asset_id}_albedo.png" if self.name == MATERIAL else f"{asset_id}_{self.name}.png"
 
 
+_DIGESTS: dict = {}
+
+
+def sha256_hex(data: bytes) -> str:
+    """hashlib.sha256(data).hexdigest(), kept for the last few bytes objects seen: the
+    interior's static maps are the same object in every head."""
+    hit = _DIGESTS.get(id(data))
+    if hit is not None and hit[0] is data:
+        return hit[1]
+    digest = hashlib.sha256(data).hexdigest()
+    if len(_DIGESTS) >= 16:
+        _DIGESTS.pop(next(iter(_DIGESTS)))
+    _DIGESTS[id(data)] = (data, digest)  # holding data keeps its id its own
+    return digest
+
+
 def _checked_head(head, key: str = "head") -> np.ndarray:
     try:
         v = np.asarray(head.verts, dtype=np.float64)
@@ -371,15 +388,16 @@ def _checked_head(head, key: str = "head") -> np.ndarray:
         raise BadInputError("needs 'verts' (V, 3) and 'components'", key=key) from None
     if v.ndim != 2 or v.shape[1] != 3 or not comps:
         raise BadInputError(f"verts of shape {v.shape} and {len(comps)} components", key=key)
-    finite = np.isfinite(v).all(axis=1)
-    if not finite.all():
-        bad = np.nonzero(~finite)[0]
-        raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}",
-                            key=f"{key}.verts")
-    for c in comps:
-        if np.asarray(c.polys).max(initial=-1) >= len(v):
-            raise BadInputError(f"component '{c.name}' refers to a vertex beyond {len(v) - 1}", key=key)
+    check_finite(v, f"{key}.verts")
+    if _per_components(_top_vertex, comps) >= len(v):
+        for c in comps:
+            if np.asarray(c.polys).max(initial=-1) >= len(v):
+                raise BadInputError(f"component '{c.name}' refers to a vertex beyond {len(v) - 1}", key=key)
     return v
+
+
+def _top_vertex(components: tuple) -> int:
+    return max(int(np.asarray(c.polys).max(initial=-1)) for c in components)
 
 
 def _checked_materials(head, materials, albedo_png) -> dict[str, Material]:
@@ -411,6 +429,17 @@ def _head_layout_uncached(components: tuple) -> tuple:
     out = []
     for c in components:
         out.append(split_seams(SimpleNamespace(polys=c.polys, poly_uvs=c.poly_uvs, uvs=c.uvs)))
+    return tuple(out)
+
+
+def _head_glb_statics(components: tuple) -> tuple:
+    """Per component: the glTF bytes that do not depend on the head: TEXCOORD_0 (u, 1 - v)
+    float32, and the indices (uint16 when they fit, else uint32) with their componentType."""
+    out = []
+    for vert_index, uv, tris in _head_layout(components):
+        small = len(vert_index) <= 0xFFFF
+        out.append((np.ascontiguousarray(np.stack([uv[:, 0], 1.0 - uv[:, 1]], 1), dtype="<f4").tobytes(),
+                    tris.astype("<u2" if small else "<u4").tobytes(), _UINT16 if small else _UINT32))
     return tuple(out)
 
 
@@ -479,11 +508,15 @@ def head_obj_bytes(head, *, asset_id: str, materials: Sequence[Material] = (), a
     return text.encode("utf-8") + fixed_lines("v", v) + _head_obj_faces(comps), _mtl_head(asset_id, mats, used)
 
 
-def _fast_normals(v: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3) float64 (bincount; vertices without area: +z)."""
-    n = normal_sums(v, tris)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 1e-12, n / np.where(length > 1e-12, length, 1.0), [0.0, 0.0, 1.0])
+def _fast_normals(v: np.ndarray, tris: np.ndarray, incidence=None) -> np.ndarray:
+    """Area-weighted unit vertex normals (V, 3) float64 (vertices without area: +z);
+    ``incidence`` as normal_sums takes it."""
+    n = normal_sums(v, tris, incidence)
+    length = np.sqrt(np.einsum("ij,ij->i", n, n))
+    flat = length <= 1e-12
+    n /= np.where(flat, 1.0, length)[:, None]
+    n[flat] = (0.0, 0.0, 1.0)
+    return n
 
 
 def head_normals(head) -> np.ndarray:
@@ -497,9 +530,8 @@ def _head_normals(head, v: np.ndarray, comps: tuple) -> np.ndarray:
     vertices) takes those turned by R: about a third of a complete head's triangles are rigid."""
     rigid = getattr(head, "rigid", None) or {}
     fixed = [c for c in comps if getattr(c, "rest_normals", None) is not None and c.name in rigid]
-    if not fixed:
-        return _fast_normals(v, _head_tris(comps))
-    normals = _fast_normals(v, _head_tris(tuple(c for c in comps if c not in fixed)))
+    shaded = tuple(c for c in comps if c not in fixed)
+    normals = _fast_normals(v, _head_tris(shaded), _per_components(_head_incidence, (shaded, len(v))))
     for c in fixed:
         a, b = c.vertex_range
         normals[a : b + 1] = c.rest_normals @ np.asarray(rigid[c.name][0], dtype=np.float64).T
@@ -512,6 +544,11 @@ def _head_tris(components: tuple) -> np.ndarray:
 
 def _head_tris_uncached(components: tuple) -> np.ndarray:
     return np.concatenate([triangulate(np.asarray(c.polys)) for c in components])
+
+
+def _head_incidence(key: tuple):
+    components, n_verts = key
+    return incidence(_head_tris(components), n_verts)
 
 
 _COMPONENT_CACHE: dict = {}
@@ -565,6 +602,7 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
     targets = _checked_head_targets(len(v), morph_targets)
     comps = tuple(head.components)
     layouts = _head_layout(comps)
+    statics = _per_components(_head_glb_statics, comps)
     if normals is None:
         normals_all = _head_normals(head, v, comps)
     else:
@@ -603,13 +641,14 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
             "POSITION": _vec_accessor(buf, accessors, v[vert_index] * MM_TO_M, bounds=True),
             "NORMAL": _vec_accessor(buf, accessors, normals_all[vert_index], bounds=False),
         }
+        uv_bytes, index_bytes, index_type = statics[len(meshes)]
         if m.texture_png is not None:
-            attributes["TEXCOORD_0"] = _vec_accessor(buf, accessors, np.stack([uv[:, 0], 1.0 - uv[:, 1]], 1),
-                                                     bounds=False)
-        small = len(vert_index) <= 0xFFFF
+            accessors.append({"bufferView": buf.add(uv_bytes, _ARRAY_BUFFER), "componentType": _FLOAT,
+                              "count": len(uv), "type": "VEC2"})
+            attributes["TEXCOORD_0"] = len(accessors) - 1
         accessors.append({
-            "bufferView": buf.add(tris.astype("<u2" if small else "<u4").tobytes(), _ELEMENT_ARRAY_BUFFER),
-            "componentType": _UINT16 if small else _UINT32,
+            "bufferView": buf.add(index_bytes, _ELEMENT_ARRAY_BUFFER),
+            "componentType": index_type,
             "count": int(tris.size),
             "type": "SCALAR",
         })
@@ -682,4 +721,4 @@ def write_head_asset(
                                                   normals=normals)
     for file_name, data in files.items():  # maps and MTL before the OBJ that refers to them
         atomic_write_bytes(folder / file_name, data)
-    return {file_name: hashlib.sha256(files[file_name]).hexdigest() for file_name in sorted(files)}
+    return {file_name: sha256_hex(files[file_name]) for file_name in sorted(files)}

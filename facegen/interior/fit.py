@@ -68,6 +68,7 @@ RESOLVE_ITERATIONS = 12
 # below the exact depth of a vertex inside a tooth, so the rest cannot be deeper than the target.
 LIP_SCREEN_MM = 0.25
 SHELL_SPACING_MM = 0.2  # surface sampling of the rigid pieces for the fast depth test
+BOUND_SLACK_MM = 0.1  # how much more than the piece's own move a sampled depth may change by
 
 
 @dataclass(frozen=True)
@@ -619,13 +620,19 @@ def _resolve(model: InteriorModel, verts: np.ndarray, rigid: dict) -> tuple[dict
             back, side_axis = -(rigid[f"eyeball_{side}"][0] @ model.eye_axes[side]), None
         tau = np.zeros(3)
         # Only points that are inside or near the surface at the start can end up inside after a
-        # move of at most MAX_RETREAT_MM; the rest are not queried again.
-        keep = {}
+        # move of at most MAX_RETREAT_MM; the rest are not queried again. Later queries skip the
+        # points that cannot matter: a point's depth changes by at most about the distance the
+        # piece moved since it was last measured (BOUND_SLACK_MM for the sampled shell), so one
+        # whose bound stays at or below ``floor`` cannot be the worst, nor near the lips' target.
+        floor = RESOLVE_TARGET_MM - (LIP_SCREEN_MM if rim_name == "lips" else 0.0)
+        keep, last, normals, at = {}, {}, {}, {}
         for name in names:
             r, t = rigid[name]
-            depth, _ = shells[name].depth((pts - t) @ r)
+            depth, normal = shells[name].depth((pts - t) @ r)
             keep[name] = np.nonzero(depth > -(MAX_RETREAT_MM if motion == "sagittal" else 0.0) - 0.5)[0]
-        measured = None  # (tau, {piece: depth of its kept points}) of the last query
+            last[name], normals[name] = depth[keep[name]], normal[keep[name]]
+            at[name] = np.zeros((len(keep[name]), 3))
+        measured = None  # (tau, {piece: depth of its kept points, -inf where below floor}) of the last look
         for _ in range(RESOLVE_ITERATIONS):
             worst, worst_n = 0.0, None
             measured = (tau.copy(), {})
@@ -633,12 +640,19 @@ def _resolve(model: InteriorModel, verts: np.ndarray, rigid: dict) -> tuple[dict
                 if not len(keep[name]):
                     continue
                 r, t = rigid[name]
-                local = (pts[keep[name]] - (t + tau)) @ r  # head = r x0 + t  ->  x0 = r^T (head - t)
-                depth, normal = shells[name].depth(local)
+                moved = np.linalg.norm(at[name] - tau, axis=1)
+                ask = np.nonzero(moved > 0)[0]
+                ask = ask[last[name][ask] + moved[ask] + BOUND_SLACK_MM > floor]
+                if len(ask):
+                    local = (pts[keep[name][ask]] - (t + tau)) @ r  # head = r x0 + t  ->  x0 = r^T (head - t)
+                    last[name][ask], normals[name][ask] = shells[name].depth(local)
+                    at[name][ask] = tau
+                depth = np.where(moved > 0, -np.inf, last[name])
+                depth[ask] = last[name][ask]
                 measured[1][name] = depth
                 k = int(np.argmax(depth))
                 if depth[k] > worst:
-                    worst, worst_n = float(depth[k]), r @ normal[k]
+                    worst, worst_n = float(depth[k]), r @ normals[name][k]
             if worst <= RESOLVE_TARGET_MM:
                 break
             step = worst - RESOLVE_TARGET_MM + 0.02

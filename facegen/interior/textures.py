@@ -44,9 +44,9 @@ EYES_PX = 256  # eyes map height (width 2x): 512 x 256, painted per item
 # 2:1 (512 x 256), the others square; lashes need the most (strands about a pixel wide).
 STATIC_PX = {"teeth_gums": 256, "sockets": 256, "eye_occlusion": 128, "eyelashes": 512}
 GUTTER_PX = 3
-# zlib level of the per-item eyes map: measured 3.5 ms against 6-10 ms at level 3 and 17 ms at 6,
-# for files 10-25 % larger.
-EYES_PNG_LEVEL = 1
+# png_bytes level of the per-item eyes map: igzip level 2, 1.0 ms and 111 KB here (zlib level 1
+# took 4.7 ms for 110 KB).
+EYES_PNG_LEVEL = 2
 
 # Iris colour families: (probability, base sRGB, inner (collarette) sRGB, jitter). Probabilities
 # follow rough world shares (brown most common), widened so every family shows in a batch.

@@ -72,8 +72,18 @@ def checked_points(values, n: int, key: str, need: str = "") -> np.ndarray:
         raise BadInputError("is not an array of numbers", key=key) from None
     if v.shape != (n, 3):
         raise BadInputError(f"has shape {v.shape}, {need or 'expected'} {(n, 3)}", key=key)
+    check_finite(v, key)
+    return v
+
+
+def check_finite(v: np.ndarray, key: str) -> None:
+    """BadInputError naming ``key`` and the first bad row if (V, 3) ``v`` holds NaN or inf (one
+    sum shows it, NaN or inf - inf; only then is the row found)."""
+    from ..errors import BadInputError
+
+    if np.isfinite(v.sum()):
+        return
     finite = np.isfinite(v).all(axis=1)
     if not finite.all():
         bad = np.nonzero(~finite)[0]
         raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}", key=key)
-    return v
