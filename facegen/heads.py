@@ -388,7 +388,7 @@ def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray |
             continue
         base = np.asarray(mat.base_color[:3], np.float64)
         if mat.texture_png is not None:
-            own, mean = _map_colors(comp, mat.texture_png, len(head.verts))
+            own, mean = _map_colors(comp, mat, len(head.verts))
             colors[own] = mean * base
         else:
             lo, hi = comp.vertex_range
@@ -451,30 +451,67 @@ def _preview_tris(components: tuple, rest: np.ndarray | None) -> tuple[np.ndarra
 _MAP_COLORS: dict = {}
 
 
-def _map_colors(comp, texture_png: bytes, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
-    """(the component's vertices, their mean colour over their corners' UVs in the map); kept
-    for the last maps seen, so the interior's static maps (the same for every head) are
-    decoded and sampled once."""
-    from .texture.atlas import sample_bilinear
-
+def _map_colors(comp, mat, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the component's vertices, their mean colour over their corners' UVs in the material's
+    map). The bilinear weights are kept per component and map size; a map given only as PNG
+    bytes (a studio's, or the interior's static ones, the same for every head) is decoded and
+    sampled once, the item's own eyes map comes as its array (``mat.image``)."""
     from .assets.writer import sha256_hex
 
-    key = (comp.name, n_verts, sha256_hex(texture_png))
+    if mat.image is not None:
+        return _sampled_colors(comp, np.asarray(mat.image), n_verts)
+    key = (comp.name, n_verts, sha256_hex(mat.texture_png))
     if key in _MAP_COLORS:
-        _MAP_COLORS[key] = _MAP_COLORS.pop(key)  # most recently used last: an item's eyes do not push out the static maps
+        _MAP_COLORS[key] = _MAP_COLORS.pop(key)  # most recently used last
     else:
-        img = _decode_png(texture_png)[..., :3].astype(np.float64) / 255.0
-        corners = comp.polys >= 0
-        v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]
-        # sample_bilinear reads u in units of the image height: scale u by width / height.
-        samples = sample_bilinear(img, np.stack([uv[:, 0] * img.shape[1] / img.shape[0], uv[:, 1]], 1))
-        n = np.bincount(v_idx, minlength=n_verts)
-        own = np.nonzero(n > 0)[0]
-        acc = np.stack([np.bincount(v_idx, weights=samples[:, c], minlength=n_verts) for c in range(3)], 1)
         if len(_MAP_COLORS) > 16:
             _MAP_COLORS.pop(next(iter(_MAP_COLORS)))
-        _MAP_COLORS[key] = (own, acc[own] / n[own, None])
+        _MAP_COLORS[key] = _sampled_colors(comp, _decode_png(mat.texture_png), n_verts)
     return _MAP_COLORS[key]
+
+
+_MAP_COLORS: dict = {}
+
+
+def _sampled_colors(comp, img: np.ndarray, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
+    own, pixels, weights = _corner_weights(comp, img.shape[0], img.shape[1], n_verts)
+    rgb = img.reshape(-1, img.shape[2] if img.ndim == 3 else 1)[pixels, :3].astype(np.float64)
+    return own, weights @ (rgb / 255.0)
+
+
+_CORNER_WEIGHTS: dict = {}
+
+
+def _corner_weights(comp, height: int, width: int, n_verts: int):
+    """(the component's vertices, the map pixels they read, the (vertices x pixels) sparse
+    bilinear weights averaged over each vertex's corners), kept per (component, map size)."""
+    key = (comp.name, id(comp), height, width, n_verts)
+    hit = _CORNER_WEIGHTS.get(key)
+    if hit is not None and hit[0] is comp:
+        return hit[1]
+    import scipy.sparse as sp
+
+    from .texture.atlas import uv_to_pixel
+
+    corners = comp.polys >= 0
+    v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]
+    # uv_to_pixel reads u in units of the image height: scale u by width / height.
+    xy = uv_to_pixel(np.stack([uv[:, 0] * width / height, uv[:, 1]], 1), height) - 0.5
+    x0 = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, width - 2)
+    y0 = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, height - 2)
+    fx = np.clip(xy[:, 0] - x0, 0.0, 1.0)
+    fy = np.clip(xy[:, 1] - y0, 0.0, 1.0)
+    own, row = np.unique(v_idx, return_inverse=True)
+    count = np.bincount(row)
+    rows = np.tile(row, 4)
+    cols = np.concatenate([y0 * width + x0, y0 * width + x0 + 1, (y0 + 1) * width + x0, (y0 + 1) * width + x0 + 1])
+    vals = np.concatenate([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]) / count[rows]
+    pixels, col = np.unique(cols, return_inverse=True)
+    weights = sp.csr_matrix((vals, (rows, col)), shape=(len(own), len(pixels)))
+    if len(_CORNER_WEIGHTS) >= 32:
+        _CORNER_WEIGHTS.pop(next(iter(_CORNER_WEIGHTS)))
+    _CORNER_WEIGHTS[key] = (comp, (own, pixels, weights))  # holds comp: its id stays its own
+    return own, pixels, weights
 
 
 _DECODED: dict = {}

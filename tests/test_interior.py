@@ -447,3 +447,27 @@ def test_own_pngs_decode_as_openimageio_reads_them(tmp_path):
         assert np.array_equal(read_image_bytes(data), read_image(tmp_path / "x.png"))
         assert (_own_png(data) is None) == (len(shape) == 3 and shape[2] == 4)  # RGBA: OpenImageIO's way
     assert _own_png(b"not a png") is None
+
+
+def test_preview_colours_are_the_corner_mean_of_bilinear_samples(model, skin):
+    """head_preview's map colours: the eyes' own array (Material.image) and its PNG give the
+    same colours, each vertex the mean of its corners' bilinear samples."""
+    from dataclasses import replace
+
+    from facegen import heads
+    from facegen.texture.atlas import sample_bilinear
+
+    head = complete_head(model, skin)
+    eyes = next(m for m in textures.interior_materials(model, 0, 3) if m.name == "eyes")
+    assert eyes.image is not None and np.array_equal(_decode_png(eyes.texture_png), eyes.image)
+    comp = model.component("eyeball_right")
+    own, colours = heads._map_colors(comp, eyes, len(head.verts))
+    own_png, colours_png = heads._map_colors(comp, replace(eyes, image=None), len(head.verts))
+    assert np.array_equal(own, own_png) and np.allclose(colours, colours_png, atol=1e-12)
+    corners = comp.polys >= 0
+    v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]
+    img = eyes.image.astype(np.float64) / 255.0
+    samples = sample_bilinear(img, np.stack([uv[:, 0] * img.shape[1] / img.shape[0], uv[:, 1]], 1))
+    want = np.stack([np.bincount(v_idx, weights=samples[:, c], minlength=len(head.verts)) for c in range(3)], 1)
+    want = want[own] / np.bincount(v_idx, minlength=len(head.verts))[own, None]
+    np.testing.assert_allclose(colours, want, atol=1e-12)

@@ -22,7 +22,7 @@ import json
 import os
 import re
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Iterable, Sequence
@@ -346,6 +346,8 @@ class Material:
     texture_png: the base colour map (PNG bytes; RGBA for alpha) or None for a flat colour
     base_color:  RGBA factor (multiplies the map), linear in glTF, ``Kd`` / ``d`` in the MTL
     alpha_mode:  'OPAQUE', 'MASK' (with alpha_cutoff) or 'BLEND'
+    image:       optionally the map as the (H, W, C) uint8 array it was encoded from, so previews
+                 need not decode it (not written; the PNG is what the files carry)
     The map is written as ``<id>_<name>.png`` (``<id>_albedo.png`` for ``skin``).
     """
 
@@ -357,6 +359,7 @@ class Material:
     alpha_mode: str = "OPAQUE"
     alpha_cutoff: float = 0.5
     double_sided: bool = False
+    image: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     def file_name(self, asset_id: str) -> str | None:
         if self.texture_png is None:

@@ -493,11 +493,13 @@ def interior_materials(model: InteriorModel, seed: int, index: int, *, eyes_px: 
     look = look or sample_look(seed, index)
     px = {**STATIC_PX, **(static_px or {})}
     shade = tuple(float(x) for x in look.teeth_shade) + (1.0,)
+    eyes = eyes_image(model, look, eyes_px)
+    eyes.flags.writeable = False
     return [
         Material("sockets", texture_png=_static_png(model, "sockets", px["sockets"]), roughness=0.5, double_sided=True),
         Material("teeth_gums", texture_png=_static_png(model, "teeth_gums", px["teeth_gums"]), base_color=shade,
                  roughness=0.3),
-        Material("eyes", texture_png=png_bytes(eyes_image(model, look, eyes_px), level=EYES_PNG_LEVEL), roughness=0.08),
+        Material("eyes", texture_png=png_bytes(eyes, level=EYES_PNG_LEVEL), image=eyes, roughness=0.08),
         Material("lacrimal_fluid", base_color=(0.92, 0.92, 0.95, 0.18), roughness=0.05, alpha_mode="BLEND",
                  double_sided=True),
         Material("eye_blend", base_color=(0.72, 0.50, 0.46, 0.3), roughness=0.5, alpha_mode="BLEND",
