@@ -25,7 +25,9 @@ from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
 HEADER = "units: millimetres; axes: +y up, +z forward (the face looks down +z), +x toward the subject's left"
 NAMED_STREAM = 1_000_000  # named faces draw their albedo and resampled parts from (seed, NAMED_STREAM + i)
 THUMB_PX = 256
-ALBEDO_PNG_LEVEL = 2  # png_bytes level of the 2k albedo: igzip, 19 ms (zlib level 3 took 177 ms for 4 % less)
+# png_bytes level of an asset's PNGs (albedo, thumbnail, heat maps): igzip, the 2k albedo in 19 ms
+# (zlib level 3 took 177 ms for 4 % less), a thumbnail in 0.5 ms (zlib level 6: 7.6 ms, 20 % less).
+PNG_LEVEL = 2
 
 
 def folder_hash(folder: Path) -> str:
@@ -281,7 +283,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                     name = f"{aid}_edit{k:02d}_heat.png"
                     extra_files[name] = png_bytes(heat_map(
                         result.verts, template.tris, moved, size=240,
-                        title=f"{step.name}: in {result.delta_in:.2f}  out {result.delta_out:.2f} mm"))
+                        title=f"{step.name}: in {result.delta_in:.2f}  out {result.delta_out:.2f} mm"), PNG_LEVEL)
                     row["heat_map"] = name
                     lap("pictures")
                 metrics["edits"].append(row)
@@ -293,7 +295,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
         else:
             albedo = flat_albedo()
         lap("texture")
-        png = png_bytes(albedo, ALBEDO_PNG_LEVEL)
+        png = png_bytes(albedo, PNG_LEVEL)
         lap("png")
         header = [f"facegen {aid}: recipe item {index}, seed {recipe.seed}",
                   f"models: {', '.join(f'{k} {v}' for k, v in sorted(models.hashes.items()))}", HEADER]
@@ -325,7 +327,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             else:
                 thumb = thumbnail(template, verts, albedo, head, materials, rest=models.interior.neutral,
                                   normals=normals)
-            body = png_bytes(thumb)
+            body = png_bytes(thumb, PNG_LEVEL)
             (folder / f"{aid}_thumb.png").write_bytes(body)
             files[f"{aid}_thumb.png"] = hashlib.sha256(body).hexdigest()
             lap("pictures")
