@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import json
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,13 +80,65 @@ class IdentityBasis:
 @functools.lru_cache(maxsize=2)
 def read_identity_basis(folder: Path, vertex_count: int = SKIN_VERTS) -> IdentityBasis:
     neutral = read_obj_vertices(folder / _NEUTRAL, vertex_count) * CM_TO_MM
-    modes = np.empty((N_IDENTITIES, vertex_count, 3))
-    for i in range(N_IDENTITIES):
-        path = folder / f"identity{i:03d}.obj"
-        if not path.is_file():
-            raise MissingInputError("identity shape missing from the kit", path=path)
-        modes[i] = read_obj_vertices(path, vertex_count) * CM_TO_MM - neutral
+    modes = identity_vertices(folder, vertex_count) * CM_TO_MM - neutral
     return IdentityBasis(neutral=neutral, modes=modes)
+
+
+def identity_vertices(folder: Path, vertex_count: int) -> np.ndarray:
+    """(100, vertex_count, 3) float64: the first vertices of the kit's identity files, in the
+    file's units (cm), as read_obj_vertices reads them (through vertex_stack's disk cache)."""
+    paths = [folder / f"identity{i:03d}.obj" for i in range(N_IDENTITIES)]
+    return vertex_stack(paths, vertex_count, missing="identity shape missing from the kit")
+
+
+STACK_VERSION = 1
+
+
+def vertex_stack(paths: list[Path], vertex_count: int, *, missing: str) -> np.ndarray:
+    """(len(paths), vertex_count, 3) float64: read_obj_vertices(path, vertex_count) of each file.
+
+    Parsing the kit's 100 identity OBJs takes about 4 s; the stack of every file's vertices is
+    kept in ``$FACEGEN_CACHE/kit/<key>.npz`` (default ``~/.cache/facegen``), ``key`` over
+    each file's resolved path, size and modification time, so an edited file is read again.
+    An unreadable cache is rebuilt; an unwritable one only warns. MissingInputError(``missing``)
+    for a file that is not there; BadInputError as read_obj_vertices for a short or broken one.
+    """
+    import hashlib
+    import warnings
+
+    from .errors import WriteError
+    from .io.atomic import atomic_path
+    from .meshops.hierarchy import cache_dir
+
+    stats = []
+    for path in paths:
+        if not path.is_file():
+            raise MissingInputError(missing, path=path)
+        st = path.stat()
+        stats.append([str(path.resolve()), st.st_size, st.st_mtime_ns])
+    key = hashlib.sha256(json.dumps({"files": stats, "version": STACK_VERSION}).encode()).hexdigest()
+    cache = cache_dir() / "kit" / f"{key[:32]}.npz"
+    stack = None
+    try:
+        with np.load(cache, allow_pickle=False) as npz:
+            if str(npz["key"]) == key:
+                stack = npz["verts"]
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        stack = None  # absent, unreadable or from another layout: read the files
+    if stack is None or stack.ndim != 3 or len(stack) != len(paths):
+        files = [read_obj_vertices(path) for path in paths]
+        if len({len(v) for v in files}) != 1:  # differing files: nothing to stack, the usual reads
+            return np.stack([read_obj_vertices(path, vertex_count) for path in paths])
+        stack = np.stack(files)
+        try:
+            with atomic_path(cache) as tmp:
+                with open(tmp, "wb") as f:
+                    np.savez(f, key=np.asarray(key), verts=stack)
+        except WriteError as e:
+            warnings.warn(f"kit vertices not cached: {e}", stacklevel=2)
+    if stack.shape[1] < vertex_count:
+        raise BadInputError(f"has {stack.shape[1]} vertices, expected at least {vertex_count}", path=paths[0])
+    return np.ascontiguousarray(stack[:, :vertex_count])
 
 
 @functools.lru_cache(maxsize=4)

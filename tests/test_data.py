@@ -137,3 +137,42 @@ def test_import_with_a_studio_template(tmp_path):
     np.testing.assert_allclose(ds.vertices[1], verts + 1, atol=1e-5)
     assert ds.template().hash == ds.template_hash
     assert (ds.path / "template" / "parts.yaml").exists()
+
+
+def test_vertex_stack_is_cached_on_disk_and_follows_the_files(tmp_path, monkeypatch):
+    """kit.vertex_stack: the same arrays as reading each OBJ, kept in $FACEGEN_CACHE/kit; an
+    edited file is read again, a broken cache rebuilt, a missing or short file refused."""
+    import os
+
+    from facegen.errors import BadInputError, MissingInputError
+    from facegen.io.obj import read_obj_vertices
+
+    monkeypatch.setenv("FACEGEN_CACHE", str(tmp_path / "cache"))
+    rng = np.random.default_rng(0)
+    paths = []
+    for i in range(3):
+        p = tmp_path / f"s{i}.obj"
+        p.write_text("".join(f"v {x:.6f} {y:.6f} {z:.6f}\n" for x, y, z in rng.normal(0, 5, (6, 3))) + "f 1 2 3\n")
+        paths.append(p)
+    want = np.stack([read_obj_vertices(p, 4) for p in paths])
+    got = kit.vertex_stack(paths, 4, missing="gone")
+    assert np.array_equal(got, want) and got.shape == (3, 4, 3)
+    assert len(list((tmp_path / "cache" / "kit").glob("*.npz"))) == 1
+
+    def no_parsing(*a, **k):
+        raise AssertionError("parsed although cached")
+
+    with monkeypatch.context() as m:
+        m.setattr(kit, "read_obj_vertices", no_parsing)
+        assert np.array_equal(kit.vertex_stack(paths, 4, missing="gone"), want)
+        assert np.array_equal(kit.vertex_stack(paths, 6, missing="gone")[:, :4], want)
+    paths[1].write_text("v 1 2 3\n" * 6)
+    os.utime(paths[1], ns=(1, 10**18))  # another modification time even on a coarse clock
+    assert np.array_equal(kit.vertex_stack(paths, 4, missing="gone")[1], np.tile([1.0, 2.0, 3.0], (4, 1)))
+    for cached in (tmp_path / "cache" / "kit").glob("*.npz"):
+        cached.write_bytes(b"not a zip")
+    assert np.array_equal(kit.vertex_stack(paths, 4, missing="gone")[0], want[0])
+    with pytest.raises(BadInputError, match="expected at least 7"):
+        kit.vertex_stack(paths, 7, missing="gone")
+    with pytest.raises(MissingInputError, match="gone"):
+        kit.vertex_stack([*paths, tmp_path / "nope.obj"], 4, missing="gone")

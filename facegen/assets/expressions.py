@@ -56,15 +56,18 @@ def _deltas(folder: Path) -> tuple[tuple[str, np.ndarray], ...]:
     if not names:
         raise MissingInputError("the kit's vertex_indices.json lists no expressions", path=folder / "vertex_indices.json")
     neutral = read_obj_vertices(folder / "generic_neutral_mesh.obj", kit.SKIN_VERTS)
+    shapes = _expression_vertices(folder, names, kit.SKIN_VERTS)
     out = []
-    for kit_name in names:
-        path = folder / f"{kit_name}.obj"
-        if not path.is_file():
-            raise MissingInputError("expression shape missing from the kit", path=path)
-        delta = ((read_obj_vertices(path, kit.SKIN_VERTS) - neutral) * kit.CM_TO_MM).astype(np.float32)
+    for kit_name, shape in zip(names, shapes):
+        delta = ((shape - neutral) * kit.CM_TO_MM).astype(np.float32)
         delta.flags.writeable = False
         out.append((arkit_name(kit_name), delta))
     return tuple(out)
+
+
+def _expression_vertices(folder: Path, names, vertex_count: int) -> np.ndarray:
+    return kit.vertex_stack([folder / f"{n}.obj" for n in names], vertex_count,
+                            missing="expression shape missing from the kit")
 
 
 # --------------------------------------------------------------------------- complete heads
@@ -118,12 +121,10 @@ def _head_deltas(folder: Path) -> tuple[tuple[str, np.ndarray], ...]:
     if not names:
         raise MissingInputError("the kit's vertex_indices.json lists no expressions", path=folder / "vertex_indices.json")
     neutral = model.neutral
+    shapes = _expression_vertices(folder, names, KIT_VERTS)
     out = []
-    for kit_name in names:
-        path = folder / f"{kit_name}.obj"
-        if not path.is_file():
-            raise MissingInputError("expression shape missing from the kit", path=path)
-        delta = read_obj_vertices(path, KIT_VERTS) * kit.CM_TO_MM - neutral
+    for kit_name, shape in zip(names, shapes):
+        delta = shape * kit.CM_TO_MM - neutral
         for comp in model.components:
             if not comp.rigid:
                 continue

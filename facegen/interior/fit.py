@@ -38,8 +38,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .. import kit
-from ..errors import BadInputError, MissingInputError
-from ..io.obj import read_obj_vertices
+from ..errors import BadInputError
 
 KIT_VERTS = 26719
 KIT_POLYS = 26384
@@ -309,12 +308,7 @@ def _build_interior_model(folder: Path) -> InteriorModel:
     polys, poly_uvs, uvs = mesh.polys, mesh.poly_uvs, mesh.uvs
 
     # Identity modes over all vertices (mm), read once.
-    modes = np.empty((kit.N_IDENTITIES, KIT_VERTS, 3))
-    for i in range(kit.N_IDENTITIES):
-        path = folder / f"identity{i:03d}.obj"
-        if not path.is_file():
-            raise MissingInputError("identity shape missing from the kit", path=path)
-        modes[i] = read_obj_vertices(path, KIT_VERTS) * kit.CM_TO_MM - neutral
+    modes = kit.identity_vertices(folder, KIT_VERTS) * kit.CM_TO_MM - neutral
 
     components = _components(polys, poly_uvs, uvs, folder, neutral)
     skin_n = kit.SKIN_VERTS
@@ -697,8 +691,7 @@ def kit_head(model: InteriorModel, weights) -> np.ndarray:
 @functools.lru_cache(maxsize=1)
 def _full_modes(folder: Path) -> np.ndarray:
     neutral = kit.read_neutral(folder).verts
-    return np.stack([read_obj_vertices(folder / f"identity{i:03d}.obj", KIT_VERTS) * kit.CM_TO_MM - neutral
-                     for i in range(kit.N_IDENTITIES)])
+    return kit.identity_vertices(folder, KIT_VERTS) * kit.CM_TO_MM - neutral
 
 
 # --------------------------------------------------------------------------- collisions
