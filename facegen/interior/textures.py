@@ -458,10 +458,18 @@ def eyelashes_image(model: InteriorModel, px: int = STATIC_PX["eyelashes"]) -> n
                 slant = rng.normal(0.0, 0.03)
                 curl = rng.normal(0.0, 0.02)
                 width = rng.uniform(0.6, 1.1) / ww  # in s units: about a pixel
-                centre = s0 + slant * t + curl * t * t
-                w_t = width * (1.0 - 0.65 * np.clip(t / length, 0, 1))
-                a = np.exp(-(((s - centre) / w_t) ** 2)) * (t <= length) * np.clip((length - t) / 0.1, 0, 1)
-                alpha = np.maximum(alpha, a * rng.uniform(0.7, 1.0))
+                gain = rng.uniform(0.7, 1.0)
+                # Only the columns within 6 widths of the strand's path: beyond, exp(-36) is 0 in 8 bits.
+                reach_s = abs(slant) + abs(curl) + 6 * width
+                c0 = max(int(np.floor((s0 - reach_s) * ww - 0.5)), 0)
+                c1 = min(int(np.ceil((s0 + reach_s) * ww + 0.5)) + 1, ww)
+                if c1 <= c0:
+                    continue
+                sb, tb = s[:, c0:c1], t[:, c0:c1]
+                centre = s0 + slant * tb + curl * tb * tb
+                w_t = width * (1.0 - 0.65 * np.clip(tb / length, 0, 1))
+                a = np.exp(-(((sb - centre) / w_t) ** 2)) * (tb <= length) * np.clip((length - tb) / 0.1, 0, 1)
+                np.maximum(alpha[:, c0:c1], a * gain, out=alpha[:, c0:c1])
             shade = 1.0 - 0.25 * t  # tips a little lighter in alpha, darker roots
             img[y0:y1, x0:x1, 3] = np.maximum(img[y0:y1, x0:x1, 3], alpha * shade)
     out = _to8(img)
