@@ -638,13 +638,12 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
         material_docs.append(doc_m)
 
     meshes, nodes = [], [{"name": name, "children": list(range(1, len(comps) + 1))}]
-    for c, (vert_index, uv, tris) in zip(comps, layouts):
+    for c, (vert_index, uv, tris), (uv_bytes, index_bytes, index_type) in zip(comps, layouts, statics):
         m = mats[c.material]
         attributes = {
             "POSITION": _vec_accessor(buf, accessors, v[vert_index] * MM_TO_M, bounds=True),
             "NORMAL": _vec_accessor(buf, accessors, normals_all[vert_index], bounds=False),
         }
-        uv_bytes, index_bytes, index_type = statics[len(meshes)]
         if m.texture_png is not None:
             accessors.append({"bufferView": buf.add(uv_bytes, _ARRAY_BUFFER), "componentType": _FLOAT,
                               "count": len(uv), "type": "VEC2"})
