@@ -461,22 +461,19 @@ def _map_colors(comp, mat, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
     from .assets.writer import sha256_hex
 
     if mat.image is not None:
-        return _sampled_colors(comp, np.asarray(mat.image), n_verts)
+        return _sampled_colors(comp, np.asarray(mat.image))
     key = (comp.name, n_verts, sha256_hex(mat.texture_png))
     if key in _MAP_COLORS:
         _MAP_COLORS[key] = _MAP_COLORS.pop(key)  # most recently used last
     else:
         if len(_MAP_COLORS) > 16:
             _MAP_COLORS.pop(next(iter(_MAP_COLORS)))
-        _MAP_COLORS[key] = _sampled_colors(comp, _decode_png(mat.texture_png), n_verts)
+        _MAP_COLORS[key] = _sampled_colors(comp, _decode_png(mat.texture_png))
     return _MAP_COLORS[key]
 
 
-_MAP_COLORS: dict = {}
-
-
-def _sampled_colors(comp, img: np.ndarray, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
-    own, pixels, weights = _corner_weights(comp, img.shape[0], img.shape[1], n_verts)
+def _sampled_colors(comp, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    own, pixels, weights = _corner_weights(comp, img.shape[0], img.shape[1])
     rgb = img.reshape(-1, img.shape[2] if img.ndim == 3 else 1)[pixels, :3].astype(np.float64)
     return own, weights @ (rgb / 255.0)
 
@@ -484,10 +481,10 @@ def _sampled_colors(comp, img: np.ndarray, n_verts: int) -> tuple[np.ndarray, np
 _CORNER_WEIGHTS: dict = {}
 
 
-def _corner_weights(comp, height: int, width: int, n_verts: int):
+def _corner_weights(comp, height: int, width: int):
     """(the component's vertices, the map pixels they read, the (vertices x pixels) sparse
     bilinear weights averaged over each vertex's corners), kept per (component, map size)."""
-    key = (comp.name, id(comp), height, width, n_verts)
+    key = (comp.name, id(comp), height, width)
     hit = _CORNER_WEIGHTS.get(key)
     if hit is not None and hit[0] is comp:
         return hit[1]
