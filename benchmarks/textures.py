@@ -160,7 +160,7 @@ Random albedo atlases (both UDIM tiles of the ICT skin side by side) at 256 x 12
 | data | `facegen data albedo --count 300 --seed 0` (procedural, chromophore skin model), shrunk to 128 px per tile |
 | generator | {rec['params'].get('generator', 0):,} parameters (mapping 4 x 128, synthesis 4x8 .. 128x256, channels <= 128{base}); discriminator {rec['params'].get('discriminator', 0):,} |
 | recipe | batch {rec['train'].get('batch_size')}, Adam lr {rec['train'].get('lr')}, betas (0, 0.99), R1 gamma {rec['train'].get('r1_gamma')} every {rec['train'].get('r1_interval')}, style mixing {rec['train'].get('style_mixing')}, EMA {rec['train'].get('ema_kimg')} kimg, ADA target {rec['train'].get('ada_target')} ({rec['train'].get('ada_kimg')} kimg speed) |
-| training | {p.get('kimg', 0):.1f} kimg ({p.get('step', 0)} steps) in {p.get('seconds', 0) / 60:.0f} min on this 2-core CPU ({r['cpu']}), torch {rec['torch']}, one thread{note}; final ADA p {p.get('augment_p', 0):.3f} |
+| training | {p.get('kimg', 0):.1f} kimg ({p.get('step', 0)} steps) in {p.get('seconds', 0) / 60:.0f} min on this 2-core CPU ({r['cpu']}), torch {rec['torch']}{note or ', one thread'}; final ADA p {p.get('augment_p', 0):.3f} |
 | weights | `weights.safetensors` (the EMA generator), {size:.1f} MB float32 |
 
 ## Numbers (`benchmarks/textures.py`, results in `benchmarks/results/textures.json`)
