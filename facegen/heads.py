@@ -473,21 +473,18 @@ def _map_colors(comp, mat, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sampled_colors(comp, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    own, pixels, weights = _corner_weights(comp, img.shape[0], img.shape[1])
+    from .assets.writer import _per_components
+
+    own, pixels, weights = _per_components(_corner_weights, (comp, img.shape[0], img.shape[1]))
     rgb = img.reshape(-1, img.shape[2] if img.ndim == 3 else 1)[pixels, :3].astype(np.float64)
     return own, weights @ (rgb / 255.0)
 
 
-_CORNER_WEIGHTS: dict = {}
-
-
-def _corner_weights(comp, height: int, width: int):
+def _corner_weights(key: tuple):
     """(the component's vertices, the map pixels they read, the (vertices x pixels) sparse
-    bilinear weights averaged over each vertex's corners), kept per (component, map size)."""
-    key = (comp.name, id(comp), height, width)
-    hit = _CORNER_WEIGHTS.get(key)
-    if hit is not None and hit[0] is comp:
-        return hit[1]
+    bilinear weights averaged over each vertex's corners) for key (component, map height,
+    width); kept per key by the writer's _per_components."""
+    comp, height, width = key
     import scipy.sparse as sp
 
     from .texture.atlas import uv_to_pixel
@@ -507,9 +504,6 @@ def _corner_weights(comp, height: int, width: int):
     vals = np.concatenate([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]) / count[rows]
     pixels, col = np.unique(cols, return_inverse=True)
     weights = sp.csr_matrix((vals, (rows, col)), shape=(len(own), len(pixels)))
-    if len(_CORNER_WEIGHTS) >= 32:
-        _CORNER_WEIGHTS.pop(next(iter(_CORNER_WEIGHTS)))
-    _CORNER_WEIGHTS[key] = (comp, (own, pixels, weights))  # holds comp: its id stays its own
     return own, pixels, weights
 
 
