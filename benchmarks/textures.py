@@ -105,7 +105,8 @@ def picture(template, train_srgb, gen_srgb, path) -> None:
 def run_record(folder: Path) -> dict:
     cfg = json.loads((folder / "config.json").read_text())
     return {"progress": cfg.get("progress", {}), "train": cfg.get("train", {}), "params": cfg.get("params", {}),
-            "data": cfg.get("data", {}), "torch": cfg.get("torch_version"), "gan": cfg.get("gan", {})}
+            "data": cfg.get("data", {}), "torch": cfg.get("torch_version"), "gan": cfg.get("gan", {}),
+            "upscaler": cfg.get("upscaler", {}), "init": cfg.get("init")}
 
 
 KIT_NOTICE = ("Trained on procedural albedo maps in the UV layout of the ICT-FaceKit head model "
@@ -191,22 +192,63 @@ Tone histograms (10-degree ITA bins): `tones` in the results file. Picture: docs
 """
 
 
-def upscaler_card(r: dict, rec: dict, folder: Path) -> str:
+def upscaler_verdict(u: dict, up_cfg: dict) -> str:
+    """The card's verdict, from the numbers."""
+    gain, hf = u.get("psnr_gain_db", float("nan")), u.get("hf_ratio_model", float("nan"))
+    psnr_ok, hf_ok = gain >= 1.0, 0.8 <= hf <= 1.2
+    out = []
+    if psnr_ok and hf_ok:
+        out.append("Both quality targets are met.")
+    elif psnr_ok:
+        out.append(f"The PSNR target is met ({gain:+.2f} dB over bicubic); the high-frequency energy target is "
+                   f"missed ({hf:.2f} of the real maps', target 0.8-1.2).")
+    elif hf_ok:
+        out.append(f"The energy target is met ({hf:.2f}); the PSNR target is missed ({gain:+.2f} dB, target +1).")
+    else:
+        out.append(f"Both quality targets are missed: {gain:+.2f} dB over bicubic (target +1) and "
+                   f"{hf:.2f} of the real maps' high-frequency energy (target 0.8-1.2).")
+    if up_cfg.get("layout_texels"):
+        out.append("What the network gains over bicubic is mostly the layout detail map: lip, eyelid and brow lines "
+                   "and island borders lie at the same texels in every map, so their sharp edges are predictable "
+                   "from where a texel is, though not from the 256 x 128 input.")
+    if not hf_ok:
+        out.append("The rest of the maps' fine detail (pores, freckles, moles) lies below the input's resolution and "
+                   "differs from map to map: an output holding the real maps' energy with detail it cannot predict "
+                   "loses about 2 dB against bicubic (`benchmarks/upscale_bound.py`), so the energy target and the "
+                   "PSNR target pull against each other on these maps (docs/textures.md).")
+    out.append("The speed target is met." if u.get("speed_ok", True) else "The speed target is missed.")
+    return "\n".join(textwrap.wrap(" ".join(out), 100))
+
+
+def upscaler_card(r: dict, rec: dict, folder: Path, note: str = "") -> str:
     u, s = r["quality"].get("upscaler", {}), r["speed"]
-    p = rec["progress"]
+    p, cfg = rec["progress"], rec["upscaler"]
     size = (folder / "weights.safetensors").stat().st_size / 1e6
+    u = {**u, "speed_ok": s["upscale"]["median_s"] <= 1.0}
+    layout = ""
+    if cfg.get("layout_texels"):
+        h, w = cfg["layout"]
+        layout = (f"| layout detail | the mean fine detail of the 300 training maps at each of the "
+                  f"{cfg['layout_texels']:,} texels where it is largest ({rec['train'].get('layout_fraction', 0):.0%} "
+                  f"of the {h * cfg['scale']} x {w * cfg['scale']} atlas), times a learned per-texel gain |\n")
+    init = ""
+    if rec.get("init"):
+        ip = rec["init"].get("progress", {})
+        init = (f", started from {rec['init'].get('from')} ({ip.get('step', 0):,} steps, "
+                f"{ip.get('seconds', 0) / 60:.0f} min)")
     return f"""# texture-upscaler: ESRGAN-style x8 albedo upscaler
 
 Takes `texture-gan`'s 256 x 128 atlases to 2048 x 1024 (1024 px per UDIM tile) in three x2
-pixel-shuffle stages on a residual-in-residual dense trunk; tiled inference with enough context
-that tiles leave no seams. Architecture, degradations and loss: docs/textures.md.
+pixel-shuffle stages on a residual-in-residual dense trunk, plus a detail map of the atlas's
+layout; tiled inference with enough context that tiles leave no seams. Architecture,
+degradations and loss: docs/textures.md.
 
 | | |
 |---|---|
 | data | `facegen data albedo --count 300 --seed 0` (procedural, 2048 x 1024), up to {rec['train'].get('max_images')} maps in memory, {rec['train'].get('crop')}-px crops |
 | network | {rec['params'].get('upscaler', 0):,} parameters |
-| recipe | L1 + {rec['train'].get('hf_weight')} x high-pass L1, Adam {rec['train'].get('lr')}, batch {rec['train'].get('batch_size')}, no GAN phase |
-| training | {p.get('step', 0)} steps in {p.get('seconds', 0) / 60:.0f} min on this 2-core CPU ({r['cpu']}), torch {rec['torch']}, one thread, beside the GAN's training |
+{layout}| recipe | L1 + {rec['train'].get('hf_weight')} x high-pass L1, Adam {rec['train'].get('lr')}, batch {rec['train'].get('batch_size')}, no GAN phase |
+| training | {p.get('step', 0):,} steps in {p.get('seconds', 0) / 60:.0f} min on this 2-core CPU ({r['cpu']}), torch {rec['torch']}{init}{note} |
 | weights | `weights.safetensors`, {size:.2f} MB float32 |
 
 ## Numbers (`benchmarks/textures.py`, results in `benchmarks/results/textures.json`)
@@ -221,12 +263,7 @@ On {u.get('maps', '?')} held-out maps (`--seed 1`) shrunk x8 in linear light and
 
 ## Verdict
 
-Both quality targets are missed: the PSNR gain over bicubic is {u.get('psnr_gain_db', float('nan')):.2f} dB (target 1 dB)
-and the high-frequency energy is {u.get('hf_ratio_model', float('nan')):.2f} of the real maps' (target 0.8-1.2). The maps'
-detail (pores, freckles) lies below the 256 x 128 input's resolution, so an L1-trained network
-can only sharpen edges a little; reaching the energy target needs the adversarial phase
-(`--gan-weight`, ESRGAN's second stage), which did not fit this session's CPU time beside the
-GAN, and would lower the PSNR. The speed target is met.
+{upscaler_verdict(u, cfg)}
 
 ## Licence
 
@@ -247,6 +284,7 @@ def main() -> None:
     ap.add_argument("--cards", action="store_true", help="write MODEL_CARD.md in both model folders")
     ap.add_argument("--cards-only", action="store_true", help="rewrite the cards from an existing --out file")
     ap.add_argument("--gan-note", default="", help="for the GAN card's training row, e.g. ', beside ...'")
+    ap.add_argument("--upscaler-note", default="", help="for the upscaler card's training row")
     args = ap.parse_args()
     if args.cards_only:
         result = json.loads(args.out.read_text())
@@ -291,7 +329,7 @@ def main() -> None:
 def write_cards(args, result: dict) -> None:
     gan, up = Path(args.gan), Path(args.upscaler)
     (gan / "MODEL_CARD.md").write_text(gan_card(result, run_record(gan), gan, args.gan_note))
-    (up / "MODEL_CARD.md").write_text(upscaler_card(result, run_record(up), up))
+    (up / "MODEL_CARD.md").write_text(upscaler_card(result, run_record(up), up, args.upscaler_note))
 
 
 if __name__ == "__main__":

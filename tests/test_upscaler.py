@@ -12,9 +12,16 @@ import torch
 
 from facegen.errors import BadInputError
 from facegen.texture import evaluate as ev
-from facegen.texture.albedo import downsample_atlas, from_srgb8, to_srgb8
+from facegen.model.checkpoint import save_checkpoint
+from facegen.texture.albedo import downsample_atlas, from_srgb8, load_albedo_set, to_srgb8
 from facegen.texture.sample import load_upscaler
-from facegen.texture.train_upscaler import UpscalerTrainConfig, train_upscaler
+from facegen.texture.train_upscaler import (
+    UpscalerTrainConfig,
+    init_from,
+    layout_residual,
+    random_crops,
+    train_upscaler,
+)
 from facegen.texture.upscaler import (
     Upscaler,
     UpscalerConfig,
@@ -77,6 +84,127 @@ def test_tiled_equals_untiled():
     # Too little context shows: the check above is not vacuous.
     short = upscale_tiled(net, x, tile=16, overlap=4, pad=0)
     assert float((short - whole).abs().max()) > 1e-3
+
+
+LAYOUT = UpscalerConfig(**{**TINY.to_json(), "layout": [40, 60], "layout_texels": 600})
+
+
+def _layout_net(seed: int = 0) -> Upscaler:
+    """A layout upscaler with a random detail map and a gain that varies with the input."""
+    torch.manual_seed(seed)
+    net = Upscaler(LAYOUT).eval()
+    net.set_layout_detail(torch.randn(3, 160, 240) * 0.1)
+    with torch.no_grad():
+        net.gain.weight.normal_(0, 0.5)
+        net.gain.bias.fill_(0.2)
+    return net
+
+
+def test_layout_config_is_checked_and_round_trips():
+    assert UpscalerConfig.from_json(LAYOUT.to_json()) == LAYOUT and LAYOUT.layout == (40, 60)
+    assert json.loads(json.dumps(LAYOUT.to_json()))["layout"] == [40, 60]
+    for bad in ({"layout_texels": 5}, {"layout": [20, 36], "layout_texels": 0},
+                {"layout": [20, 36], "layout_texels": 20 * 36 * 16 + 1}, {"layout": [0, 36], "layout_texels": 1}):
+        with pytest.raises(BadInputError):
+            UpscalerConfig(**{**TINY.to_json(), **bad})
+
+
+def test_layout_keeps_the_largest_texels():
+    net = Upscaler(LAYOUT)
+    detail = torch.zeros(3, 160, 240)
+    detail[:, 10:30, 20:50] = 0.01                       # 600 texels, all kept
+    detail[1, 60:62, 100:102] = 0.001                    # smaller: dropped once the 600 are chosen
+    detail[:, 10:30, 20:50] += torch.rand(3, 20, 30) * 0.01
+    kept = net.set_layout_detail(detail)
+    dense = net.layout_detail()[0]
+    assert torch.allclose(dense[:, 10:30, 20:50], detail[:, 10:30, 20:50])
+    assert float(dense[:, 60:62, 100:102].abs().max()) == 0.0 and 0.99 < kept < 1.0
+    net.set_layout_detail(-detail)  # the dense map follows the buffers
+    assert torch.allclose(net.layout_detail()[0][:, 10:30, 20:50], -detail[:, 10:30, 20:50])
+
+
+def test_layout_detail_is_added_with_the_gain():
+    net = _layout_net()
+    x = torch.rand(1, 3, 40, 60)
+    detail = net.layout_detail().clone()
+    with torch.no_grad():
+        with_layout = net(x)
+        net.layout_value.zero_()
+        without = net(x)
+    feats = net.head(x)
+    feats = feats + net.trunk(net.body(feats))
+    gain = 1 + torch.nn.functional.interpolate(net.gain(feats), scale_factor=4, mode="bilinear", align_corners=False)
+    assert torch.allclose(with_layout - without, gain * detail, atol=1e-5)
+    # Another size is not the atlas: no detail unless told where it lies.
+    y = torch.rand(1, 3, 12, 12)
+    with torch.no_grad():
+        assert torch.equal(_layout_net()(y), net(y))
+    with pytest.raises(ValueError, match="does not lie"):
+        net(y, offset=(30, 0))
+
+
+def test_layout_tiled_equals_untiled_and_crops_know_their_place():
+    net = _layout_net()
+    x = torch.rand(2, 3, 40, 60)
+    with torch.no_grad():
+        whole = net(x)
+        crop = net(x[:, :, 4:34, 8:48], offset=[(4, 8), (4, 8)])
+    tiled = upscale_tiled(net, x, tile=16, overlap=4)
+    assert float((tiled - whole).abs().max()) < 1e-4
+    # Away from the crop's border (the receptive radius) it matches the whole atlas's output.
+    r = int(np.ceil(net.receptive_radius()))
+    inner = whole[:, :, (4 + r) * 4: (34 - r) * 4, (8 + r) * 4: (48 - r) * 4]
+    assert inner.numel() > 0
+    assert torch.allclose(crop[:, :, r * 4: (30 - r) * 4, r * 4: (40 - r) * 4], inner, atol=1e-5)
+    # And the tiles' output follows the detail map.
+    with torch.no_grad():
+        net.layout_value.mul_(2)
+    assert float((upscale_tiled(net, x, tile=16, overlap=4) - tiled).abs().max()) > 1e-3
+
+
+def test_layout_residual_and_aligned_crops(tmp_path):
+    data = load_albedo_set(fake_albedo_set(tmp_path / "set", count=3, tile_px=16))
+    mean = layout_residual(data, 4, progress=False)
+    want = torch.zeros(3, 16, 32, dtype=torch.float64)
+    for i in range(3):
+        hr = torch.from_numpy(data.image(i, linear=False)).permute(2, 0, 1).double()[None] / 255
+        low = torch.round(atlas_downscale(hr.float(), 4) * 255) / 255
+        want += (hr - torch.nn.functional.interpolate(low.double(), scale_factor=4, mode="bilinear",
+                                                      align_corners=False))[0] / 3
+    assert mean.shape == (3, 16, 32) and torch.allclose(mean.double(), want, atol=1e-6)
+    images = [data.image(i, linear=False) for i in range(3)]
+    crops, corners = random_crops(images, UpscalerTrainConfig(batch_size=6, crop=8), torch.Generator().manual_seed(1), 4)
+    for crop, (y, x) in zip(crops, corners):
+        assert any(np.array_equal(np.round(crop.permute(1, 2, 0).numpy() * 255), im[4 * y: 4 * y + 8, 4 * x: 4 * x + 8])
+                   for im in images)
+
+
+def test_training_with_a_layout_and_init(tmp_path):
+    data = fake_albedo_set(tmp_path / "set", count=3, tile_px=32)
+    plain = tmp_path / "plain"
+    torch.manual_seed(3)
+    save_checkpoint(plain, Upscaler(TINY).state_dict(), {"kind": "texture-upscaler", "upscaler": TINY.to_json()})
+    cfg = UpscalerTrainConfig(batch_size=2, crop=16, steps=2, log_every=1, layout_fraction=0.1, init=str(plain))
+    out = tmp_path / "run"
+    train_upscaler(data, out, TINY, cfg, progress=False)
+    net = load_upscaler(out)
+    assert net.cfg.layout == (8, 16) and net.cfg.layout_texels == round(0.1 * 32 * 64)
+    assert net.layout_index.dtype == torch.int32 and float(net.layout_value.abs().sum()) > 0
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert 0 < log[0]["layout_energy_kept"] <= 1
+    # Resumes with the same architecture (the layout's size comes from the maps, not the state).
+    r = train_upscaler(data, out, TINY, UpscalerTrainConfig(**{**cfg.to_json(), "steps": 3}), resume=True, progress=False)
+    assert r["step"] == 3
+    # init copies every shared weight; a different architecture is refused.
+    assert json.loads((out / "config.json").read_text())["init"]["from"] == str(plain)
+    fresh = Upscaler(net.cfg)
+    init_from(fresh, plain)
+    src = load_upscaler(plain).state_dict()
+    assert all(torch.equal(fresh.state_dict()[k], v) for k, v in src.items())
+    with pytest.raises(BadInputError, match="do not match"):
+        init_from(Upscaler(UpscalerConfig(**{**net.cfg.to_json(), "features": 12})), plain)
+    with pytest.raises(BadInputError, match="expected 'texture-upscaler'"):
+        init_from(fresh, save_checkpoint(tmp_path / "g", {}, {"kind": "texture-gan"}) or tmp_path / "g")
 
 
 def test_upscale_image_range():

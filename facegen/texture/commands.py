@@ -182,13 +182,17 @@ def register(root: click.Group) -> None:
                   help="Relativistic GAN loss weight (from half-way); 0 trains for PSNR only.")
     @click.option("--max-images", type=click.IntRange(min=1), default=64, show_default=True,
                   help="Maps held in memory.")
+    @click.option("--layout-fraction", type=click.FloatRange(0, 1), default=0.08, show_default=True,
+                  help="Share of the output texels kept in the layout detail map (the mean fine detail of "
+                       "the set's maps at each texel); 0 for none, e.g. when maps do not share one UV layout.")
+    @click.option("--init", "init", help="Start from this upscaler's weights (same architecture).")
     @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
     @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
     @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
     @click.option("--dry-run", is_flag=True, help="Print the resolved options as JSON and stop.")
     @user_errors
     def train_upscaler_cmd(data, out, scale, features, blocks, steps, minutes, batch_size, crop, lr, hf_weight,
-                           gan_weight, max_images, seed, checkpoint_minutes, resume, dry_run):
+                           gan_weight, max_images, layout_fraction, init, seed, checkpoint_minutes, resume, dry_run):
         """Train the compact ESRGAN-style upscaler on degraded crops of an albedo set.
 
         \b
@@ -201,7 +205,8 @@ def register(root: click.Group) -> None:
 
         arch = UpscalerConfig(scale=int(scale), features=features, blocks=blocks)
         cfg = UpscalerTrainConfig(batch_size=batch_size, crop=crop, lr=lr, steps=steps, max_minutes=minutes,
-                                  hf_weight=hf_weight, gan_weight=gan_weight, max_images=max_images, seed=seed,
+                                  hf_weight=hf_weight, gan_weight=gan_weight, max_images=max_images,
+                                  layout_fraction=layout_fraction, init=init, seed=seed,
                                   checkpoint_minutes=checkpoint_minutes)
         if dry_run:
             click.echo(json.dumps({"data": data, "out": out, "upscaler": arch.to_json(), "train": cfg.to_json()},

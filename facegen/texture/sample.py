@@ -69,7 +69,7 @@ def load_upscaler(name: str | os.PathLike | None = None) -> Upscaler:
     """The network of an upscaler model folder, in eval mode."""
     folder, config, weights = _load(resolve_model(name, DEFAULT_UPSCALER), "texture-upscaler")
     net = Upscaler(UpscalerConfig.from_json(config.get("upscaler", {}), path=folder / "config.json"))
-    load_state_into(net, {k: v.float() for k, v in weights.items()}, folder)
+    load_state_into(net, {k: v.float() if v.is_floating_point() else v for k, v in weights.items()}, folder)
     net.source = folder
     net.model_config = config
     return net.eval().requires_grad_(False)

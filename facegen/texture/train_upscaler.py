@@ -5,6 +5,12 @@ high-pass parts (x - blur(x, 1 px)), which keeps fine detail (pores, freckles) f
 averaged away; with ``gan_weight`` > 0 (after ``gan_start`` of the steps) a relativistic
 average GAN loss against a small patch discriminator, as ESRGAN does after its PSNR-oriented
 phase. Adam (lr 2e-4, betas (0.9, 0.99)). Run folder layout: :mod:`facegen.texture.runs`.
+
+With ``layout_fraction`` > 0 the network gets a layout detail map (:mod:`.upscaler`): before
+the first step, the mean over all the set's maps of the map minus the bilinear upsampling of
+its box-shrunk copy, of which the largest ``layout_fraction`` of the texels are kept; crops are
+then taken on the scale's grid so each knows where it lies in the atlas. ``init`` starts the
+network from another upscaler's weights (same architecture, the layout parts aside).
 """
 
 from __future__ import annotations
@@ -48,6 +54,8 @@ class UpscalerTrainConfig:
     gan_weight: float = 0.0
     gan_start: float = 0.5
     max_images: int = 64
+    layout_fraction: float = 0.08
+    init: str | None = None
     seed: int = 0
     checkpoint_minutes: float = 3.0
     sample_minutes: float = 5.0
@@ -58,6 +66,8 @@ class UpscalerTrainConfig:
             raise BadInputError("set steps or max_minutes (or both)", key="steps")
         if self.batch_size < 1:
             raise BadInputError(f"expected a batch of at least 1, got {self.batch_size}", key="batch_size")
+        if not 0.0 <= self.layout_fraction <= 1.0:
+            raise BadInputError(f"expected a fraction in [0, 1], got {self.layout_fraction}", key="layout_fraction")
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -91,6 +101,7 @@ class _State:
     gen: torch.Generator
     step: int = 0
     seconds: float = 0.0
+    init: dict | None = None  # where the weights started: the init model's folder and progress
 
 
 def build_state(arch: UpscalerConfig, cfg: UpscalerTrainConfig) -> _State:
@@ -109,21 +120,69 @@ def load_images(dataset, cfg: UpscalerTrainConfig) -> list[np.ndarray]:
     return [dataset.image(int(i), linear=False) for i in pick]
 
 
-def random_crops(images: list[np.ndarray], cfg: UpscalerTrainConfig, gen: torch.Generator) -> torch.Tensor:
-    """(batch, 3, crop, crop) float sRGB in [0, 1]."""
-    out = []
+def random_crops(images: list[np.ndarray], cfg: UpscalerTrainConfig, gen: torch.Generator,
+                 scale: int) -> tuple[torch.Tensor, list[tuple[int, int]]]:
+    """(batch, 3, crop, crop) float sRGB in [0, 1], and each crop's corner in input pixels
+    (crops start on the ``scale`` grid, so the shrunk crop is a crop of the shrunk map)."""
+    out, corners = [], []
     for _ in range(cfg.batch_size):
         img = images[int(torch.randint(len(images), (), generator=gen))]
         h, w = img.shape[:2]
-        y = int(torch.randint(h - cfg.crop + 1, (), generator=gen))
-        x = int(torch.randint(w - cfg.crop + 1, (), generator=gen))
+        y = scale * int(torch.randint((h - cfg.crop) // scale + 1, (), generator=gen))
+        x = scale * int(torch.randint((w - cfg.crop) // scale + 1, (), generator=gen))
         out.append(img[y: y + cfg.crop, x: x + cfg.crop])
-    return torch.from_numpy(np.stack(out)).permute(0, 3, 1, 2).float() / 255.0
+        corners.append((y // scale, x // scale))
+    return torch.from_numpy(np.stack(out)).permute(0, 3, 1, 2).float() / 255.0, corners
 
 
-def train_step(s: _State, hr: torch.Tensor, cfg: UpscalerTrainConfig, use_gan: bool) -> dict:
+def run_net(net: Upscaler, low: torch.Tensor, corners: list[tuple[int, int]]) -> torch.Tensor:
+    """The network on a batch of crops, each told where it lies when the network has a layout."""
+    return net(low, offset=list(corners) if net.cfg.layout_texels else None)
+
+
+def layout_residual(dataset, scale: int, progress: bool = True) -> torch.Tensor:
+    """Mean over the set's maps of map - bilinear(box-shrunk map), (3, H, W) sRGB units."""
+    from tqdm import tqdm
+
+    from .upscaler import atlas_downscale
+
+    total = None
+    for i in tqdm(range(len(dataset)), desc="layout detail", unit="map", disable=not progress):
+        hr = torch.from_numpy(dataset.image(i, linear=False)).permute(2, 0, 1).float()[None] / 255.0
+        low = torch.round(atlas_downscale(hr, scale) * 255.0) / 255.0
+        r = (hr - F.interpolate(low, scale_factor=scale, mode="bilinear", align_corners=False))[0].double()
+        total = r if total is None else total + r
+    return (total / len(dataset)).float()
+
+
+def with_layout(arch: UpscalerConfig, cfg: UpscalerTrainConfig, map_shape) -> UpscalerConfig:
+    """``arch`` with a layout detail map sized for maps of ``map_shape`` (H, W, ...), if asked for."""
+    if cfg.layout_fraction <= 0:
+        return arch
+    H, W = map_shape[:2]
+    if H % arch.scale or W % arch.scale:
+        raise BadInputError(f"maps of {W} x {H} px do not shrink by {arch.scale}", key="scale")
+    texels = max(1, round(cfg.layout_fraction * H * W))
+    return dataclasses.replace(arch, layout=(H // arch.scale, W // arch.scale), layout_texels=texels)
+
+
+def init_from(net: Upscaler, name) -> dict:
+    """Load another upscaler's weights into ``net`` (the layout parts may be missing from them);
+    returns where they came from, for the new model's config."""
+    from ..model.checkpoint import load_state_into
+    from .sample import _load, resolve_model
+
+    folder, config, weights = _load(resolve_model(name, KIND), KIND)
+    state = {k: v.float() if v.is_floating_point() else v for k, v in weights.items()}
+    layout_names = tuple(k for k in net.state_dict() if k.startswith(("gain.", "layout_")))
+    state = {k: v for k, v in state.items() if k not in layout_names}  # the new map replaces an old one
+    load_state_into(net, state, folder, optional=layout_names)
+    return {"from": str(name), "progress": config.get("progress", {}), "train": config.get("train", {})}
+
+
+def train_step(s: _State, hr: torch.Tensor, corners, cfg: UpscalerTrainConfig, use_gan: bool) -> dict:
     lr_img = degrade(hr, s.net.cfg.scale, s.gen, DegradeConfig())
-    sr = s.net(lr_img)
+    sr = run_net(s.net, lr_img, corners)
     l1 = (sr - hr).abs().mean()
     hf = (high_pass(sr) - high_pass(hr)).abs().mean()
     loss = l1 + cfg.hf_weight * hf
@@ -160,6 +219,7 @@ def model_config(arch: UpscalerConfig, cfg: UpscalerTrainConfig, meta: dict, s: 
         "train": cfg.to_json(),
         "progress": {"step": s.step, "seconds": round(s.seconds, 1)},
         "params": {"upscaler": count_params(s.net)},
+        **({"init": s.init} if s.init else {}),
     }
 
 
@@ -172,7 +232,7 @@ def save(out: Path, s: _State, arch: UpscalerConfig, cfg: UpscalerTrainConfig, m
     tensors.update(t2)
     tensors["rng"] = runs.rng_tensor(s.gen)
     runs.save_state(out, tensors, {"kind": KIND, "upscaler": arch.to_json(), "train": cfg.to_json(), "opt": m1,
-                                   "opt_d": m2, "step": s.step, "seconds": s.seconds})
+                                   "opt_d": m2, "step": s.step, "seconds": s.seconds, "init": s.init})
 
 
 def restore(out: Path, arch: UpscalerConfig, cfg: UpscalerTrainConfig) -> _State:
@@ -186,11 +246,11 @@ def restore(out: Path, arch: UpscalerConfig, cfg: UpscalerTrainConfig) -> _State
     runs.load_optimizer("opt", s.opt, tensors, meta["opt"])
     runs.load_optimizer("opt_d", s.opt_d, tensors, meta["opt_d"])
     s.gen.set_state(tensors["rng"])
-    s.step, s.seconds = int(meta["step"]), float(meta["seconds"])
+    s.step, s.seconds, s.init = int(meta["step"]), float(meta["seconds"]), meta.get("init")
     return s
 
 
-def write_grid(out: Path, s: _State, hr: torch.Tensor) -> Path:
+def write_grid(out: Path, s: _State, hr: torch.Tensor, corners) -> Path:
     """Rows: bicubic, network, target, for up to 4 crops."""
     from .upscaler import atlas_downscale
 
@@ -198,7 +258,7 @@ def write_grid(out: Path, s: _State, hr: torch.Tensor) -> Path:
     scale = s.net.cfg.scale
     low = atlas_downscale(hr[:k], scale)
     with torch.no_grad():
-        sr = s.net.eval()(low).clamp(0, 1)
+        sr = run_net(s.net.eval(), low, corners[:k]).clamp(0, 1)
     s.net.train()
     rows = torch.cat([bicubic_up(low, scale).clamp(0, 1), sr, hr[:k]])
     imgs = (rows * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()
@@ -221,21 +281,31 @@ def train_upscaler(data, out, arch: UpscalerConfig = UpscalerConfig(), cfg: Upsc
                             path=dataset.path, key="crop")
     images = load_images(dataset, cfg)
     out = runs.ensure_dir(out)
-    s = restore(out, arch, cfg) if runs.check_run_folder(out, resume) else build_state(arch, cfg)
+    arch = with_layout(arch, cfg, images[0].shape)
+    if runs.check_run_folder(out, resume):
+        s = restore(out, arch, cfg)
+    else:
+        s = build_state(arch, cfg)
+        if cfg.init is not None:
+            s.init = init_from(s.net, cfg.init)
+        if arch.layout_texels:
+            kept = s.net.set_layout_detail(layout_residual(dataset, arch.scale, progress))
+            runs.append_log(out, {"step": 0, "layout_texels": arch.layout_texels, "layout_energy_kept": round(kept, 4)})
     total = math.inf if cfg.steps is None else cfg.steps
     bar = tqdm(total=cfg.steps, initial=s.step, unit="step", desc="upscaler", disable=not progress)
     start = time.time()
     seconds0 = s.seconds
     last_ckpt = last_grid = start
-    preview = random_crops(images, dataclasses.replace(cfg, batch_size=4), torch.Generator().manual_seed(cfg.seed))
+    preview = random_crops(images, dataclasses.replace(cfg, batch_size=4), torch.Generator().manual_seed(cfg.seed),
+                           arch.scale)
     record = {}
     s.net.train()
     while s.step < total:
         if cfg.max_minutes is not None and runs.minutes_since(start, time.time()) >= cfg.max_minutes:
             break
-        hr = random_crops(images, cfg, s.gen)
+        hr, corners = random_crops(images, cfg, s.gen, arch.scale)
         use_gan = cfg.gan_weight > 0 and (cfg.steps is None or s.step >= cfg.gan_start * cfg.steps)
-        rec = train_step(s, hr, cfg, use_gan)
+        rec = train_step(s, hr, corners, cfg, use_gan)
         s.step += 1
         s.seconds = seconds0 + time.time() - start
         bar.update(1)
@@ -245,12 +315,12 @@ def train_upscaler(data, out, arch: UpscalerConfig = UpscalerConfig(), cfg: Upsc
             bar.set_postfix(l1=f"{rec['l1']:.4f}")
         now = time.time()
         if runs.minutes_since(last_grid, now) >= cfg.sample_minutes:
-            write_grid(out, s, preview)
+            write_grid(out, s, *preview)
             last_grid = now
         if runs.minutes_since(last_ckpt, now) >= cfg.checkpoint_minutes:
             save(out, s, arch, cfg, dataset.meta)
             last_ckpt = now
     bar.close()
-    write_grid(out, s, preview)
+    write_grid(out, s, *preview)
     save(out, s, arch, cfg, dataset.meta)
     return record or {"step": s.step}

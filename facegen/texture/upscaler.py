@@ -15,7 +15,14 @@ Network (:class:`Upscaler`), on sRGB-encoded values in [0, 1], (N, 3, h, w) -> (
   channels halving each stage (not under 8); the last stage produces the RGB residual
   directly (3 x 4 channels, shuffled);
 * the output is that residual plus the bilinear upsampling of the input, so an untrained
-  network is a bilinear upscaler.
+  network is a bilinear upscaler;
+* optionally a **layout detail map** for atlases of one fixed UV layout: the mean, over the
+  training maps, of what the real map has that the bilinear upsampling of its shrunk copy lacks
+  (lip and eyelid lines, brow edges, island borders sit at the same texels in every map),
+  stored for the ``layout_texels`` output texels where it is largest, and added times a gain
+  per texel and channel that a 1 x 1 convolution predicts from the trunk's features (1 before
+  training), so each map gets its own contrast. It applies where the input is the whole atlas
+  (``layout`` pixels) or a crop of it whose ``offset`` is given.
 
 No batch normalization (as in ESRGAN), so a tile's result depends only on the pixels within
 the receptive field: :func:`upscale_tiled` runs bounded-memory tiles with ``pad`` pixels of
@@ -52,6 +59,8 @@ class UpscalerConfig:
     dense_layers: int = 2
     growth: int = 16
     up_features: int = 32
+    layout: tuple[int, int] | None = None   # input atlas (h, w) the layout detail map covers
+    layout_texels: int = 0                   # output texels it stores; 0: no layout detail
 
     def __post_init__(self):
         if self.scale not in (2, 4, 8):
@@ -59,13 +68,23 @@ class UpscalerConfig:
         for name in ("features", "blocks", "rdb_per_block", "dense_layers", "growth", "up_features"):
             if getattr(self, name) < 1:
                 raise BadInputError(f"must be at least 1, got {getattr(self, name)}", key=name)
+        if self.layout is not None:
+            object.__setattr__(self, "layout", tuple(int(v) for v in self.layout))
+            if len(self.layout) != 2 or min(self.layout) < 1:
+                raise BadInputError(f"expected the atlas size [h, w], got {list(self.layout)}", key="layout")
+        texels = 0 if self.layout is None else self.layout[0] * self.layout[1] * self.scale ** 2
+        if not 0 <= self.layout_texels <= texels or (self.layout is not None and self.layout_texels == 0):
+            raise BadInputError(f"layout_texels must be 1 .. {texels} with a layout and 0 without one, got "
+                                f"{self.layout_texels}", key="layout_texels")
 
     @property
     def stages(self) -> int:
         return int(math.log2(self.scale))
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        d["layout"] = None if self.layout is None else list(self.layout)
+        return d
 
     @classmethod
     def from_json(cls, d: dict, path=None) -> "UpscalerConfig":
@@ -123,6 +142,81 @@ class Upscaler(nn.Module):
         with torch.no_grad():  # start as the bilinear upscaler
             self.ups[-1].weight.mul_(0.1)
             self.ups[-1].bias.zero_()
+        if cfg.layout_texels:
+            self.gain = nn.Conv2d(cfg.features, 3, 1)
+            nn.init.zeros_(self.gain.weight)
+            nn.init.zeros_(self.gain.bias)
+            # Sparse: flat output-texel indices and their RGB detail (the rest of the map is 0).
+            self.register_buffer("layout_index", torch.zeros(cfg.layout_texels, dtype=torch.int32))
+            self.register_buffer("layout_value", torch.zeros(cfg.layout_texels, 3))
+        self._detail_key, self._detail = None, None
+
+    def set_layout_detail(self, detail: torch.Tensor) -> float:
+        """Keep the ``layout_texels`` largest texels of a dense (3, s h, s w) detail map;
+        returns the fraction of its energy kept."""
+        if not self.cfg.layout_texels:
+            raise ValueError("this upscaler has no layout detail (layout_texels is 0)")
+        h, w = self.cfg.layout
+        s = self.cfg.scale
+        if tuple(detail.shape) != (3, s * h, s * w):
+            raise ValueError(f"expected a detail map (3, {s * h}, {s * w}), got {tuple(detail.shape)}")
+        flat = detail.reshape(3, -1).float()
+        energy = (flat ** 2).sum(0)
+        keep = torch.topk(energy, self.cfg.layout_texels).indices.sort().values
+        with torch.no_grad():
+            self.layout_index.copy_(keep.to(torch.int32))
+            self.layout_value.copy_(flat[:, keep].T)
+        return float(energy[keep].sum() / energy.sum().clamp(min=1e-30))
+
+    def layout_detail(self) -> torch.Tensor | None:
+        """The dense (1, 3, s h, s w) layout detail map, for pictures and checks (forward uses the sparse form)."""
+        if not self.cfg.layout_texels:
+            return None
+        h, w = self.cfg.layout
+        s = self.cfg.scale
+        d = torch.zeros(3, s * h * s * w)
+        d[:, self.layout_index.long()] = self.layout_value.float().T
+        return d.view(1, 3, s * h, s * w)
+
+    def _layout_rows_cols(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Output row and column of each stored texel (kept until the buffers change)."""
+        key = (self.layout_index.data_ptr(), self.layout_index._version)
+        if self._detail_key != key:
+            width = self.cfg.layout[1] * self.cfg.scale
+            idx = self.layout_index.long()
+            self._detail, self._detail_key = (idx // width, idx % width), key
+        return self._detail
+
+    def _add_layout(self, out: torch.Tensor, gain: torch.Tensor, corners: list[tuple[int, int]]) -> None:
+        """out += (1 + bilinear(gain)) * detail on the stored texels inside each image's window.
+
+        The same as upsampling the gain like F.interpolate(bilinear, align_corners=False) and
+        multiplying the dense map, but only at the 8 % of texels that hold detail (a full-size
+        3-channel bilinear upsampling costs more than the rest of the layout branch together).
+        """
+        s = self.cfg.scale
+        (H, W), (h, w) = self.cfg.layout, gain.shape[2:]
+        rows, cols = self._layout_rows_cols()
+        flat_out = out.view(out.shape[0], 3, -1)
+        flat_gain = gain.reshape(gain.shape[0], 3, -1)
+
+        def taps(pos: torch.Tensor, size: int):
+            src = ((pos.float() + 0.5) / s - 0.5).clamp(min=0.0)
+            lo = src.floor().long().clamp(max=size - 1)
+            return lo, (lo + 1).clamp(max=size - 1), src - lo.float()
+
+        for i, (oy, ox) in enumerate(corners):
+            if oy < 0 or ox < 0 or oy + h > H or ox + w > W:
+                raise ValueError(f"a {h} x {w} input at {(oy, ox)} does not lie in the {H} x {W} layout")
+            inside = (rows >= oy * s) & (rows < (oy + h) * s) & (cols >= ox * s) & (cols < (ox + w) * s)
+            sel = inside.nonzero().squeeze(1)
+            ly, lx = rows[sel] - oy * s, cols[sel] - ox * s
+            y0, y1, fy = taps(ly, h)
+            x0, x1, fx = taps(lx, w)
+            g = flat_gain[i]
+            g = ((g[:, y0 * w + x0] * (1 - fx) + g[:, y0 * w + x1] * fx) * (1 - fy)
+                 + (g[:, y1 * w + x0] * (1 - fx) + g[:, y1 * w + x1] * fx) * fy)
+            flat_out[i].index_add_(1, ly * (w * s) + lx, (1 + g) * self.layout_value[sel].T.to(out.dtype))
 
     def receptive_radius(self) -> float:
         """Half-width of the receptive field in input pixels (3 x 3 convolutions at each scale)."""
@@ -130,17 +224,29 @@ class Upscaler(nn.Module):
         low = 1 + cfg.blocks * cfg.rdb_per_block * cfg.dense_layers + 1 + 1  # head, dense, trunk, first up
         return low + sum(0.5 ** k for k in range(1, cfg.stages)) + 1  # +1 for bilinear sampling
 
-    def forward(self, x):
+    def forward(self, x, offset=None):
+        """``offset``: where (row, column, input pixels) ``x`` lies in the layout's atlas, or a list
+        of such corners, one per image; without it the layout detail applies only when ``x`` is
+        the whole atlas."""
         if x.ndim != 4 or x.shape[1] != 3:
             raise ValueError(f"expected images (N, 3, h, w), got {tuple(x.shape)}")
-        base = F.interpolate(x, scale_factor=self.cfg.scale, mode="bilinear", align_corners=False)
+        s = self.cfg.scale
+        base = F.interpolate(x, scale_factor=s, mode="bilinear", align_corners=False)
         f = self.head(x.contiguous(memory_format=torch.channels_last))
-        f = f + self.trunk(self.body(f))
+        trunk = f = f + self.trunk(self.body(f))
         for k, conv in enumerate(self.ups):
             f = F.pixel_shuffle(conv(f), 2)
             if k < len(self.ups) - 1:
                 f = _act(f)
-        return base + f
+        out = (base + f).contiguous()
+        if self.cfg.layout_texels and offset is None and tuple(x.shape[2:]) == self.cfg.layout:
+            offset = (0, 0)
+        if self.cfg.layout_texels and offset is not None:
+            corners = list(offset) if isinstance(offset, list) else [tuple(offset)] * x.shape[0]
+            if len(corners) != x.shape[0]:
+                raise ValueError(f"{len(corners)} offsets for {x.shape[0]} images")
+            self._add_layout(out, self.gain(trunk), corners)
+        return out
 
 
 def count_params(module: nn.Module) -> int:
@@ -188,6 +294,7 @@ def upscale_tiled(net: Upscaler, x: torch.Tensor, tile: int = 128, overlap: int 
         raise BadInputError(f"tile {tile} must be larger than the overlap {overlap}", key="tile")
     if h <= tile and w <= tile:
         return net(x)
+    whole_layout = net.cfg.layout_texels and (h, w) == net.cfg.layout
     out = torch.zeros(n, c, h * s, w * s)
     weight = torch.zeros(1, 1, h * s, w * s)
     for y0 in _tile_starts(h, tile, overlap):
@@ -196,7 +303,7 @@ def upscale_tiled(net: Upscaler, x: torch.Tensor, tile: int = 128, overlap: int 
             tw = min(tile, w)
             py0, px0 = max(0, y0 - pad), max(0, x0 - pad)
             py1, px1 = min(h, y0 + th + pad), min(w, x0 + tw + pad)
-            y = net(x[:, :, py0:py1, px0:px1])
+            y = net(x[:, :, py0:py1, px0:px1], offset=(py0, px0) if whole_layout else None)
             oy, ox = (y0 - py0) * s, (x0 - px0) * s
             y = y[:, :, oy: oy + th * s, ox: ox + tw * s]
             fade = overlap * s
