@@ -2,7 +2,7 @@
 
     python benchmarks/textures.py --gan models/texture-gan --upscaler models/texture-upscaler \
         --data data/albedo300 --heldout data/albedo-held100 --out benchmarks/results/textures.json \
-        --picture docs/textures-eval.png --cards
+        --picture docs/textures-eval.png --upscaler-picture docs/upscaler.png --cards
 
 Quality: `facegen eval texture`'s measures (facegen.texture.evaluate.texture_report) on
 --count generated maps. Speed, on this CPU with torch's default threads: GAN samples per
@@ -99,6 +99,32 @@ def picture(template, train_srgb, gen_srgb, path) -> None:
     out = np.concatenate([x for r in rows for x in (r, gap)][:-1])
     out = draw_text(out, "top: training maps / generated maps; below: the template dressed in them", 8, 18, 16,
                     color=(1, 1, 1))
+    write_image(path, out)
+
+
+# Crops (y, x, h, w) of the 2048 x 1024 atlas where the layout's fine lines are: mouth, eye, brow.
+UPSCALER_CROPS = ((480, 380, 200, 300), (250, 280, 200, 300), (150, 180, 200, 300))
+
+
+def upscaler_picture(up, hr_srgb: np.ndarray, path) -> None:
+    """Columns bicubic / upscaler / real of a held-out map shrunk x scale, at the UPSCALER_CROPS."""
+    from facegen.io.images import write_image
+    from facegen.render import draw_text
+    from facegen.texture.upscaler import atlas_downscale, bicubic_up, upscale_tiled
+
+    hr = torch.from_numpy(np.ascontiguousarray(hr_srgb.transpose(2, 0, 1), dtype=np.float32))[None]
+    low = atlas_downscale(hr, up.cfg.scale)
+    with torch.no_grad():
+        cols = [bicubic_up(low, up.cfg.scale), upscale_tiled(up, low), hr]
+    gap = 4
+    rows = []
+    for y, x, h, w in UPSCALER_CROPS:
+        tiles = [c[0, :, y: y + h, x: x + w].clamp(0, 1).permute(1, 2, 0).numpy() for c in cols]
+        rows.append(np.concatenate([t for tile in tiles for t in (tile, np.ones((h, gap, 3)))][:-1], 1))
+    blank = np.ones((gap, rows[0].shape[1], 3))
+    out = np.round(np.concatenate([r_ for r in rows for r_ in (r, blank)][:-1]) * 255).astype(np.uint8)
+    out = np.concatenate([np.full((26, out.shape[1], 3), 255, np.uint8), out])
+    out = draw_text(out, "bicubic / upscaler / real map (held out), shrunk x8 and upscaled back", 6, 19, 15)
     write_image(path, out)
 
 
@@ -281,6 +307,7 @@ def main() -> None:
     ap.add_argument("--upscaler-maps", type=int, default=8)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/textures.json"))
     ap.add_argument("--picture", type=Path)
+    ap.add_argument("--upscaler-picture", type=Path, help="bicubic / upscaler / real crops of a held-out map")
     ap.add_argument("--cards", action="store_true", help="write MODEL_CARD.md in both model folders")
     ap.add_argument("--cards-only", action="store_true", help="rewrite the cards from an existing --out file")
     ap.add_argument("--gan-note", default="", help="for the GAN card's training row, e.g. ', beside ...'")
@@ -321,6 +348,8 @@ def main() -> None:
     print(json.dumps(quality.get("upscaler")))
     if args.picture:
         picture(template, to_srgb8(train[:4]), to_srgb8(gen[:4]), args.picture)
+    if args.upscaler_picture and held_full:
+        upscaler_picture(up, held_full[min(3, len(held_full) - 1)], args.upscaler_picture)
     if args.cards:
         write_cards(args, result)
     print(f"wrote {args.out}")
