@@ -1,7 +1,8 @@
-"""Helpers shared by the benchmark scripts: the machine's name and timing summaries."""
+"""Helpers shared by the benchmark scripts: the machine's name, timing summaries, result files."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import statistics
@@ -35,3 +36,10 @@ def machine_info(threads: int, load_before, load_after, note: str) -> dict:
     return {"torch": torch.__version__, "threads": threads, "cpu": cpu_name(), "cpu_count": os.cpu_count(),
             "loadavg_before_after": [list(load_before), list(load_after)], "note": note,
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+
+
+def write_result(path: Path, result: dict, indent: int = 2) -> None:
+    """Write a benchmark's result as JSON (creating its folder)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=indent) + "\n")

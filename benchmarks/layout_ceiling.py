@@ -26,6 +26,9 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import write_result  # noqa: E402
 
 from facegen.texture.albedo import load_albedo_set  # noqa: E402
 from facegen.texture.evaluate import psnr  # noqa: E402
@@ -87,8 +90,7 @@ def main() -> None:
               "texels": texels, "train_maps": len(train), "maps": len(rows),
               "variance_share_of_components": [round(float(x), 4) for x in (w[:k_max] / w.sum())],
               "gain_over_bicubic_db": gains, "per_map": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_result(args.out, result)
     print(json.dumps(gains, indent=1))
 
 

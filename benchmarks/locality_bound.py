@@ -16,13 +16,15 @@ learned from.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import write_result  # noqa: E402
 
 from facegen.data import load_dataset  # noqa: E402
 
@@ -58,8 +60,7 @@ def main() -> None:
         result["reconstruction_mm"][k] = float(np.linalg.norm(err.reshape(len(val), -1, 3), axis=2).mean())
         result["shares"][k] = {name: [round(float(a), 3) for a in part_shares(basis, pid, p)]
                                for p, name in enumerate(template.parts.names)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    write_result(args.out, result, indent=1)
     for k, shares in result["shares"].items():
         print(f"first {k} principal directions (validation error {result['reconstruction_mm'][k]:.3f} mm):")
         for name, a in shares.items():

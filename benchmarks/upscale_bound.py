@@ -24,6 +24,9 @@ import torch
 from scipy import ndimage
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from common import write_result  # noqa: E402
 
 from facegen.io.images import read_image  # noqa: E402
 from facegen.texture.evaluate import high_frequency_energy, psnr  # noqa: E402
@@ -58,8 +61,7 @@ def main() -> None:
     mean["psnr_change_db"] = mean["psnr_bicubic_plus_detail_db"] - mean["psnr_bicubic_db"]
     result = {"what": __doc__.split("\n\n")[2].replace("\n", " "), "scale": s, "maps": len(rows),
               "mean": mean, "per_map": rows}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    write_result(args.out, result)
     print(json.dumps(mean, indent=1))
 
 
