@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import json
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -104,11 +103,8 @@ def vertex_stack(paths: list[Path], vertex_count: int, *, missing: str) -> np.nd
     for a file that is not there; BadInputError as read_obj_vertices for a short or broken one.
     """
     import hashlib
-    import warnings
 
-    from .errors import WriteError
-    from .io.atomic import atomic_path
-    from .meshops.hierarchy import cache_dir
+    from .io.npzcache import cache_dir, read_arrays, write_arrays
 
     stats = []
     for path in paths:
@@ -118,24 +114,13 @@ def vertex_stack(paths: list[Path], vertex_count: int, *, missing: str) -> np.nd
         stats.append([str(path.resolve()), st.st_size, st.st_mtime_ns])
     key = hashlib.sha256(json.dumps({"files": stats, "version": STACK_VERSION}).encode()).hexdigest()
     cache = cache_dir() / "kit" / f"{key[:32]}.npz"
-    stack = None
-    try:
-        with np.load(cache, allow_pickle=False) as npz:
-            if str(npz["key"]) == key:
-                stack = npz["verts"]
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
-        stack = None  # absent, unreadable or from another layout: read the files
+    stack = (read_arrays(cache, key) or {}).get("verts")
     if stack is None or stack.ndim != 3 or len(stack) != len(paths):
         files = [read_obj_vertices(path) for path in paths]
         if len({len(v) for v in files}) != 1:  # differing files: nothing to stack, the usual reads
             return np.stack([read_obj_vertices(path, vertex_count) for path in paths])
         stack = np.stack(files)
-        try:
-            with atomic_path(cache) as tmp:
-                with open(tmp, "wb") as f:
-                    np.savez(f, key=np.asarray(key), verts=stack)
-        except WriteError as e:
-            warnings.warn(f"kit vertices not cached: {e}", stacklevel=2)
+        write_arrays(cache, key, {"verts": stack}, "kit vertices")
     if stack.shape[1] < vertex_count:
         raise BadInputError(f"has {stack.shape[1]} vertices, expected at least {vertex_count}", path=paths[0])
     return np.ascontiguousarray(stack[:, :vertex_count])

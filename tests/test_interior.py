@@ -471,3 +471,37 @@ def test_preview_colours_are_the_corner_mean_of_bilinear_samples(model, skin):
     want = np.stack([np.bincount(v_idx, weights=samples[:, c], minlength=len(head.verts)) for c in range(3)], 1)
     want = want[own] / np.bincount(v_idx, minlength=len(head.verts))[own, None]
     np.testing.assert_allclose(colours, want, atol=1e-12)
+
+
+def test_static_maps_and_eye_geometry_kept_on_disk(model, tmp_path, monkeypatch):
+    """A new process reads the painted maps and the eyes' geometry back bit for bit, repaints
+    after a code change or from a broken file, and refuses nothing."""
+    monkeypatch.setenv("FACEGEN_CACHE", str(tmp_path))
+
+    def fresh_caches():
+        textures._static_png.cache_clear()
+        textures._eye_geometry.cache_clear()
+
+    fresh_caches()
+    first = textures.interior_materials(model, 0, 3)
+    files = sorted((tmp_path / "interior").glob("*.npz"))
+    assert len(files) == 5  # four static maps and the eyes' geometry
+    painted = []
+    real = textures.teeth_gums_image
+    monkeypatch.setattr(textures, "teeth_gums_image", lambda *a: painted.append(a) or real(*a))
+    fresh_caches()
+    again = textures.interior_materials(model, 0, 3)
+    assert not painted  # read from disk
+    assert [m.texture_png for m in again] == [m.texture_png for m in first]
+    assert np.array_equal(again[2].image, first[2].image)  # the eyes map, from the stored geometry
+    # A change to facegen's code: repainted, into the same files.
+    monkeypatch.setattr(textures, "_code_digest", lambda: "another version")
+    fresh_caches()
+    assert [m.texture_png for m in textures.interior_materials(model, 0, 3)] == [m.texture_png for m in first]
+    assert len(painted) == 1 and sorted((tmp_path / "interior").glob("*.npz")) == files
+    # A broken file is painted again.
+    for f in files:
+        f.write_bytes(b"not a zip")
+    fresh_caches()
+    assert [m.texture_png for m in textures.interior_materials(model, 0, 3)] == [m.texture_png for m in first]
+    assert len(painted) == 2

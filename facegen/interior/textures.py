@@ -24,7 +24,9 @@ factors, not pixels, so they cost nothing per item).
 from __future__ import annotations
 
 import functools
+import hashlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -34,6 +36,7 @@ from .. import kit
 from ..blas import single_threaded
 from ..assets.writer import Material
 from ..io.images import png_bytes
+from ..io.npzcache import cache_dir, from_arrays, read_arrays, to_arrays, write_arrays
 from ..io.obj import triangulate
 from ..texture.atlas import closest_barycentric, rasterize
 from .fit import IRIS_POLYS, InteriorModel
@@ -74,6 +77,64 @@ def _built_once(fn):
     """Cache an item-independent builder (per model and size), built on one BLAS thread so its
     bits do not depend on the machine's thread count (facegen.blas)."""
     return functools.lru_cache(maxsize=4)(single_threaded(fn))
+
+
+@functools.lru_cache(maxsize=1)
+def _code_digest() -> str:
+    """Every facegen source file: what the painters make may change with any of them."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=4)
+def _model_digest(model: InteriorModel) -> str:
+    """What the painters read of the model: the neutral, the components, the eyes' frames."""
+    h = hashlib.sha256(np.ascontiguousarray(model.neutral).tobytes())
+    for comp in model.components:
+        h.update(comp.name.encode())
+        for a in (comp.poly_index, comp.polys, comp.uvs, comp.poly_uvs):
+            h.update(np.ascontiguousarray(a).tobytes())
+    for side in sorted(model.eye_centres):
+        h.update(np.asarray(model.eye_centres[side], np.float64).tobytes())
+        h.update(np.asarray(model.eye_axes[side], np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _kept_on_disk(kind):
+    """Keep an item-independent builder's result (of type ``kind``: np.ndarray, bytes or a
+    dataclass of arrays) in ``$FACEGEN_CACHE/interior/``, keyed by the function, its arguments,
+    the model's content and facegen's source, so a new process skips painting and rasterizing
+    (about 2 s) and gets the same bits. Wraps the function it decorates; put the process cache
+    (``_built_once`` / lru_cache) outside it."""
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def cached(model: InteriorModel, *args):
+            # The file is named without the code's digest, so a new version overwrites its
+            # predecessor's file instead of adding one; the digest is in the key inside it.
+            name = hashlib.sha256(repr((fn.__qualname__, args, _model_digest(model))).encode()).hexdigest()
+            key = f"{name}:{_code_digest()}"
+            path = cache_dir() / "interior" / f"{fn.__name__}-{name[:24]}.npz"
+            arrays = read_arrays(path, key)
+            if arrays is not None:
+                try:
+                    value = from_arrays(kind, arrays)
+                except (KeyError, TypeError, ValueError):
+                    value = None  # another layout of the same name: paint again
+                if value is not None:
+                    if isinstance(value, np.ndarray):
+                        value.flags.writeable = False
+                    return value
+            value = fn(model, *args)
+            write_arrays(path, key, to_arrays(value), f"interior {fn.__name__}")
+            return value
+
+        return cached
+
+    return wrap
 
 
 # --------------------------------------------------------------------------- the item's look
@@ -233,6 +294,7 @@ class _EyeGeometry:
 
 
 @_built_once
+@_kept_on_disk(_EyeGeometry)
 def _eye_geometry(model: InteriorModel, px: int) -> _EyeGeometry:
     name = "eyeball_left"
     comp = model.component(name)
@@ -482,6 +544,7 @@ def eyelashes_image(model: InteriorModel, px: int = STATIC_PX["eyelashes"]) -> n
 
 @functools.lru_cache(maxsize=8)
 @single_threaded
+@_kept_on_disk(bytes)
 def _static_png(model: InteriorModel, which: str, px: int) -> bytes:
     image = {"teeth_gums": teeth_gums_image, "sockets": sockets_image, "eye_occlusion": eye_occlusion_image,
              "eyelashes": eyelashes_image}[which](model, px)

@@ -9,8 +9,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import warnings
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -18,15 +16,14 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import BadInputError, WriteError
-from ..io.atomic import atomic_path
+from ..errors import BadInputError
+from ..io.npzcache import cache_dir, read_arrays, write_arrays
 from .laplacian import adjacency_from_tris, scaled_laplacian
 from .sampling import coarse_size, decimate, down_matrix, submesh, up_matrix
 
 # Bump when anything changes the built matrices: old cache files then stop matching.
 HIERARCHY_VERSION = 1
 DEFAULT_FACTORS = (2, 2)
-CACHE_ENV = "FACEGEN_CACHE"
 WHOLE = "whole"  # the scope name of the whole template (parts use their own names)
 
 
@@ -151,12 +148,6 @@ def cache_key(template_hash: str, factors: Sequence[float] = DEFAULT_FACTORS, sc
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
-def cache_dir() -> Path:
-    """``$FACEGEN_CACHE`` or ``~/.cache/facegen``."""
-    env = os.environ.get(CACHE_ENV)
-    return Path(env) if env else Path.home() / ".cache" / "facegen"
-
-
 def cache_path(key: str, folder: str | os.PathLike | None = None) -> Path:
     return Path(folder if folder is not None else cache_dir()) / "hierarchy" / f"{key[:32]}.npz"
 
@@ -221,22 +212,12 @@ def _get_csr(arrays, name: str) -> sp.csr_matrix:
 
 
 def _read_cache(path: Path, key: str) -> Hierarchy | None:
-    if not path.is_file():
-        return None
+    arrays = read_arrays(path, key)
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {name: npz[name] for name in npz.files}
-        if str(arrays.pop("key")) != key:
-            return None
-        return Hierarchy.from_arrays(arrays)
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
-        return None  # unreadable or from another layout: rebuild and overwrite
+        return None if arrays is None else Hierarchy.from_arrays(arrays)
+    except (KeyError, ValueError):
+        return None  # from another layout: rebuild and overwrite
 
 
 def _write_cache(path: Path, key: str, hierarchy: Hierarchy) -> None:
-    try:
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, key=np.asarray(key), **hierarchy.to_arrays())
-    except WriteError as e:
-        warnings.warn(f"mesh hierarchy not cached: {e}", stacklevel=3)
+    write_arrays(path, key, hierarchy.to_arrays(), "mesh hierarchy")
