@@ -288,3 +288,23 @@ def test_tone_and_memorization_reports():
     ft = rng.standard_normal((50, 4))
     copied = ev.memorization_report(ft[:10] + 1e-3, rng.standard_normal((10, 4)), ft)
     assert copied["median_ratio"] < 0.1
+
+
+def test_runs_from_before_the_layout_options_resume(tmp_path):
+    """A run whose state predates the layout keys resumes with --layout-fraction 0, and says so
+    when the layout is asked for."""
+    data = fake_albedo_set(tmp_path / "set", count=2, tile_px=32)
+    cfg = UpscalerTrainConfig(batch_size=2, crop=16, steps=1, layout_fraction=0.0)
+    out = tmp_path / "run"
+    train_upscaler(data, out, TINY, cfg, progress=False)
+    state = out / "train_state.json"
+    meta = json.loads(state.read_text())
+    for k in ("layout", "layout_texels"):
+        del meta["upscaler"][k]
+    state.write_text(json.dumps(meta))
+    r = train_upscaler(data, out, TINY, UpscalerTrainConfig(**{**cfg.to_json(), "steps": 2}), resume=True,
+                       progress=False)
+    assert r["step"] == 2
+    with pytest.raises(BadInputError, match="--layout-fraction 0"):
+        train_upscaler(data, out, TINY, UpscalerTrainConfig(**{**cfg.to_json(), "steps": 3, "layout_fraction": 0.1}),
+                       resume=True, progress=False)

@@ -237,9 +237,12 @@ def save(out: Path, s: _State, arch: UpscalerConfig, cfg: UpscalerTrainConfig, m
 
 def restore(out: Path, arch: UpscalerConfig, cfg: UpscalerTrainConfig) -> _State:
     tensors, meta = runs.load_state(out)
-    if meta.get("upscaler") != arch.to_json():
-        raise BadInputError("the run in this folder has another architecture; start a new folder or drop --resume",
-                            path=out / runs.STATE_JSON, key="upscaler")
+    # Compared as configs, so a run from before the layout options (no such keys) still matches.
+    if UpscalerConfig.from_json(meta.get("upscaler", {}), path=out / runs.STATE_JSON) != arch:
+        hint = (" (runs without a layout detail map resume with --layout-fraction 0)"
+                if not meta.get("upscaler", {}).get("layout_texels") and arch.layout_texels else "")
+        raise BadInputError("the run in this folder has another architecture; start a new folder or drop --resume"
+                            + hint, path=out / runs.STATE_JSON, key="upscaler")
     s = build_state(arch, cfg)
     runs.load_module("net", s.net, tensors, out / runs.STATE_TENSORS)
     runs.load_module("D", s.D, tensors, out / runs.STATE_TENSORS)

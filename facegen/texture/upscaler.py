@@ -149,7 +149,7 @@ class Upscaler(nn.Module):
             # Sparse: flat output-texel indices and their RGB detail (the rest of the map is 0).
             self.register_buffer("layout_index", torch.zeros(cfg.layout_texels, dtype=torch.int32))
             self.register_buffer("layout_value", torch.zeros(cfg.layout_texels, 3))
-        self._detail_key, self._detail = None, None
+        self._texel_key, self._texel_rc = None, None
 
     def set_layout_detail(self, detail: torch.Tensor) -> float:
         """Keep the ``layout_texels`` largest texels of a dense (3, s h, s w) detail map;
@@ -181,11 +181,11 @@ class Upscaler(nn.Module):
     def _layout_rows_cols(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Output row and column of each stored texel (kept until the buffers change)."""
         key = (self.layout_index.data_ptr(), self.layout_index._version)
-        if self._detail_key != key:
+        if self._texel_key != key:
             width = self.cfg.layout[1] * self.cfg.scale
             idx = self.layout_index.long()
-            self._detail, self._detail_key = (idx // width, idx % width), key
-        return self._detail
+            self._texel_rc, self._texel_key = (idx // width, idx % width), key
+        return self._texel_rc
 
     def _add_layout(self, out: torch.Tensor, gain: torch.Tensor, corners: list[tuple[int, int]]) -> None:
         """out += (1 + bilinear(gain)) * detail on the stored texels inside each image's window.
