@@ -107,7 +107,7 @@ def _kept_on_disk(kind):
     """Keep an item-independent builder's result (of type ``kind``: np.ndarray, bytes or a
     dataclass of arrays) in ``$FACEGEN_CACHE/interior/``, keyed by the function, its arguments,
     the model's content and facegen's source, so a new process skips painting and rasterizing
-    (about 2 s) and gets the same bits. Wraps the function it decorates; put the process cache
+    (about 1 s) and gets the same bits. Wraps the function it decorates; put the process cache
     (``_built_once`` / lru_cache) outside it."""
 
     def wrap(fn):
