@@ -124,7 +124,7 @@ def upscaler_picture(up, hr_srgb: np.ndarray, path) -> None:
     blank = np.ones((gap, rows[0].shape[1], 3))
     out = np.round(np.concatenate([r_ for r in rows for r_ in (r, blank)][:-1]) * 255).astype(np.uint8)
     out = np.concatenate([np.full((26, out.shape[1], 3), 255, np.uint8), out])
-    out = draw_text(out, "bicubic / upscaler / real map (held out), shrunk x8 and upscaled back", 6, 19, 15)
+    out = draw_text(out, f"bicubic / upscaler / real map (held out), shrunk x{up.cfg.scale} and upscaled back", 6, 19, 15)
     write_image(path, out)
 
 
