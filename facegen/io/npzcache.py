@@ -8,7 +8,9 @@ atomically, and loading never unpickles.
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import typing
 import warnings
 import zipfile
 from pathlib import Path
@@ -52,8 +54,6 @@ def write_arrays(path: Path, key: str, arrays: dict[str, np.ndarray], what: str)
 
 def to_arrays(value) -> dict[str, np.ndarray]:
     """An array, bytes, or a dataclass of arrays, numbers and such dataclasses, as named arrays."""
-    import dataclasses
-
     if isinstance(value, np.ndarray):
         return {"value": value}
     if isinstance(value, bytes):
@@ -75,9 +75,6 @@ def to_arrays(value) -> dict[str, np.ndarray]:
 def from_arrays(kind, arrays: dict[str, np.ndarray]):
     """The inverse of :func:`to_arrays` for a value of type ``kind`` (np.ndarray, bytes or the
     dataclass). KeyError when an array is missing."""
-    import dataclasses
-    import typing
-
     if kind is np.ndarray:
         return arrays["value"]
     if kind is bytes:

@@ -178,7 +178,7 @@ def hierarchy_for_template(template, factors: Sequence[float] = DEFAULT_FACTORS,
         sub = submesh(template.verts, template.tris, ids)
         graph = template.adjacency[sub.vertex_ids][:, sub.vertex_ids]
         built = build_hierarchy(sub.verts, sub.tris, factors, adjacency=graph, vertex_ids=sub.vertex_ids)
-    _write_cache(path, key, built)
+    write_arrays(path, key, built.to_arrays(), "mesh hierarchy")
     return built
 
 
@@ -217,7 +217,3 @@ def _read_cache(path: Path, key: str) -> Hierarchy | None:
         return None if arrays is None else Hierarchy.from_arrays(arrays)
     except (KeyError, ValueError):
         return None  # from another layout: rebuild and overwrite
-
-
-def _write_cache(path: Path, key: str, hierarchy: Hierarchy) -> None:
-    write_arrays(path, key, hierarchy.to_arrays(), "mesh hierarchy")

@@ -135,11 +135,6 @@ def random_crops(images: list[np.ndarray], cfg: UpscalerTrainConfig, gen: torch.
     return torch.from_numpy(np.stack(out)).permute(0, 3, 1, 2).float() / 255.0, corners
 
 
-def run_net(net: Upscaler, low: torch.Tensor, corners: list[tuple[int, int]]) -> torch.Tensor:
-    """The network on a batch of crops, each told where it lies when the network has a layout."""
-    return net(low, offset=list(corners) if net.cfg.layout_texels else None)
-
-
 def layout_residual(dataset, scale: int, progress: bool = True) -> torch.Tensor:
     """Mean over the set's maps of map - bilinear(box-shrunk map), (3, H, W) sRGB units."""
     from tqdm import tqdm
@@ -182,7 +177,7 @@ def init_from(net: Upscaler, name) -> dict:
 
 def train_step(s: _State, hr: torch.Tensor, corners, cfg: UpscalerTrainConfig, use_gan: bool) -> dict:
     lr_img = degrade(hr, s.net.cfg.scale, s.gen, DegradeConfig())
-    sr = run_net(s.net, lr_img, corners)
+    sr = s.net(lr_img, offset=list(corners))  # each crop's place in the atlas (unused without a layout)
     l1 = (sr - hr).abs().mean()
     hf = (high_pass(sr) - high_pass(hr)).abs().mean()
     loss = l1 + cfg.hf_weight * hf
@@ -261,7 +256,7 @@ def write_grid(out: Path, s: _State, hr: torch.Tensor, corners) -> Path:
     scale = s.net.cfg.scale
     low = atlas_downscale(hr[:k], scale)
     with torch.no_grad():
-        sr = run_net(s.net.eval(), low, corners[:k]).clamp(0, 1)
+        sr = s.net.eval()(low, offset=list(corners[:k])).clamp(0, 1)
     s.net.train()
     rows = torch.cat([bicubic_up(low, scale).clamp(0, 1), sr, hr[:k]])
     imgs = (rows * 255).round().to(torch.uint8).permute(0, 2, 3, 1).numpy()

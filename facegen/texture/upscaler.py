@@ -238,13 +238,14 @@ class Upscaler(nn.Module):
             f = F.pixel_shuffle(conv(f), 2)
             if k < len(self.ups) - 1:
                 f = _act(f)
-        out = (base + f).contiguous()
+        out = base + f
         if self.cfg.layout_texels and offset is None and tuple(x.shape[2:]) == self.cfg.layout:
             offset = (0, 0)
         if self.cfg.layout_texels and offset is not None:
             corners = list(offset) if isinstance(offset, list) else [tuple(offset)] * x.shape[0]
             if len(corners) != x.shape[0]:
                 raise ValueError(f"{len(corners)} offsets for {x.shape[0]} images")
+            out = out.contiguous()  # _add_layout writes through a flat view
             self._add_layout(out, self.gain(trunk), corners)
         return out
 
