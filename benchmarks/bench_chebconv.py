@@ -4,7 +4,7 @@
 
 K = 6, float32, ELU between layers, as the thesis decoder (sec. 2.3). Two variants run
 interleaved in one process (the machine's speed drifts over minutes, PERF.md):
-- ``facegen``: facegen.model.chebconv (CSR int32 in a custom autograd.Function, transposes
+- ``facegen``: facegen.shape.chebconv (CSR int32 in a custom autograd.Function, transposes
   built once, Clenshaw with channel mixing first);
 - ``naive``: a straightforward port (COO ``torch.sparse.mm`` under PyTorch's autograd, the
   T_k(L) x recurrence on the input channels, then one linear map of the K stacked terms).
@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 import torch
+from common import cpu_name, summary_ms  # noqa: E402
 from torch import nn
 from torch.nn import functional as F
 
 from facegen.meshops import hierarchy_for_template
-from facegen.model.chebconv import ChebConv, SparseOperator
+from facegen.shape.chebconv import ChebConv, SparseOperator
 from facegen.template import load_template
-from common import cpu_name, summary_ms  # noqa: E402
 
 LATENT = 56
 K = 6
@@ -142,8 +142,8 @@ def main() -> None:
     }
     variants = {"facegen": model, "naive": naive}
     samples = {case: {name: [] for name in variants} for case in cases}
-    for case, make in cases.items():
-        for name, m in variants.items():
+    for make in cases.values():
+        for m in variants.values():
             _time(make(m), 3)  # warm-up
     rounds = max(1, args.repeats // 5)
     for _ in range(rounds):  # interleave variants in short bursts against drift

@@ -6,8 +6,8 @@
 Each case is one mirrored handle pair on a landmark off the mid-plane, on a face from a fixed
 latent; only the handles' part's 8-dim sub-latent moves. Variants, run interleaved in one
 process (the machine's speed drifts over minutes, PERF.md):
-- ``reference``: ``facegen.edit.edit`` with ``solver="reference"`` (autograd through the model, torch.optim.Adam);
-- ``fast_adam``: ``facegen.fastedit.FastEditor.edit`` with ``solver="adam"`` (the same method);
+- ``reference``: ``facegen.shape.edit.edit`` with ``solver="reference"`` (autograd through the model, torch.optim.Adam);
+- ``fast_adam``: ``facegen.shape.fastedit.FastEditor.edit`` with ``solver="adam"`` (the same method);
 - ``fast_lm``: the same with ``solver="lm"`` (Levenberg-Marquardt on a smoothed eq. 2.7).
 Times are of the whole edit call (face decode, handles, optimization, final decode, metrics).
 Reported per variant: median ms over all cases and repeats, the solver's breakdown (forward,
@@ -18,21 +18,21 @@ the handle residual, delta_in / delta_out (mm) and max |dz| against the referenc
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 import json
 import os
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
-
-from facegen.edit import EditOptions, Handle, edit
-from facegen.fastedit import FastEditor
-from facegen.model import load_shape_model
-from facegen.template import load_template
 from common import machine_info, summary_ms  # noqa: E402
+
+from facegen.shape.edit import EditOptions, Handle, edit
+from facegen.shape.fastedit import FastEditor
+from facegen.shape.load import load_shape_model
+from facegen.template import load_template
 
 # (landmark, displacement mm): all off the mid-plane, each mirrored (symmetric=True)
 CASES = [
@@ -83,7 +83,7 @@ def main() -> None:
     }
     handles = {name: [Handle(name, displacement=d, symmetric=True)] for name, d in CASES}
     for h in handles.values():  # warm-up (allocator, MKL, the per-mask cache)
-        for name, fn in variants.items():
+        for fn in variants.values():
             fn(h)
 
     times = {name: [] for name in variants}

@@ -14,7 +14,7 @@ thesis: 1.5 s at 3x the vertices). Measured here on three versions of the ICT te
 Each size gets a part VAE of the thesis's architecture with random weights (latency depends
 on the layer sizes and sparse matrices, not on trained values) and its mesh hierarchies
 (cached under ~/.cache/facegen by content hash; the time to get them is reported, with
-whether they came from the cache). One edit is ``facegen.edit.edit`` with the default fast
+whether they came from the cache). One edit is ``facegen.shape.edit.edit`` with the default fast
 Adam solver: 50 iterations, a mirrored handle pair at the left mouth corner moved by
 (1.5, 1.0, 2.0) mm, only the mouth part's 8-dim sub-latent free. Times are of the whole edit
 call; after one warm-up per size, sizes are interleaved across repeats (machine speed drifts).
@@ -37,14 +37,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import machine_info  # noqa: E402
 from scipy.spatial import cKDTree
 
-from facegen.edit import EditOptions, Handle, edit, fast_editor
 from facegen.meshops.hierarchy import WHOLE, cache_key, cache_path, hierarchy_for_template, part_hierarchies
-from facegen.model.partvae import ShapeModelConfig, build_model
+from facegen.shape.edit import EditOptions, Handle, edit, fast_editor
+from facegen.shape.partvae import ShapeModelConfig, build_model
 from facegen.template import _assemble, load_template, poly_parts
 from facegen.template.parts import Parts
-from common import machine_info  # noqa: E402
 
 LANDMARK = "mouth_corner_left"
 DISPLACEMENT = (1.5, 1.0, 2.0)
@@ -287,7 +287,7 @@ def main() -> None:
                      "delta_out_mm": round(r.delta_out, 4), "finite": bool(np.isfinite(r.verts).all())},
         })
     report = {
-        "what": f"one eq. 2.7 edit (facegen.edit.edit, fast Adam): {args.iterations} iterations, mirrored handle "
+        "what": f"one eq. 2.7 edit (facegen.shape.edit.edit, fast Adam): {args.iterations} iterations, mirrored handle "
                 f"pair at {LANDMARK} moved {list(DISPLACEMENT)} mm, its part's 8-dim sub-latent; random-weight part "
                 "VAEs on the template decimated / as is / subdivided",
         **machine_info(args.threads, load_before, load_after, args.note),

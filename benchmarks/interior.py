@@ -20,7 +20,7 @@ import os
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -56,22 +56,22 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/interior.json"))
     args = ap.parse_args()
 
-    from facegen import kit
-    from facegen.assets.expressions import expression_deltas, head_expression_deltas
     from facegen.assets.writer import head_normals, write_asset, write_head_asset
-    from facegen.heads import thumbnail
     from facegen.data.ict import identity_weights
-    from facegen.interior import complete_head, kit_head, load_interior_model
+    from facegen.interior import complete_head, kit_head, load_interior_model, textures
     from facegen.interior import fit as fit_mod
-    from facegen.interior import textures
+    from facegen.interior.expressions import expression_deltas, head_expression_deltas
+    from facegen.io import kit
     from facegen.io.obj import read_obj_vertices
-    from facegen.model import load_shape_model
-    from facegen.sample import sample_faces
+    from facegen.meshops.geometry import kabsch
+    from facegen.run.heads import thumbnail
+    from facegen.shape.load import load_shape_model
+    from facegen.shape.sample import sample_faces
     from facegen.template import load_template
 
     load_before = os.getloadavg()
     res: dict = {"cpu": cpu_name(), "cpu_count": os.cpu_count(), "threads": 1, "torch": torch.__version__,
-                 "date": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S%z")}
+                 "date": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S%z")}
     folder = kit.find_kit()
 
     # ---- one-off costs
@@ -141,7 +141,7 @@ def main() -> None:
         for g in model.rigid:  # the best any rigid placement can do against the kit's scaled piece
             x0, x1 = model.neutral[g.index], ref[g.index]
             c0, c1 = x0.mean(0), x1.mean(0)
-            r = fit_mod._kabsch((x0 - c0).T @ (x1 - c1))
+            r = kabsch((x0 - c0).T @ (x1 - c1))
             best.append(np.linalg.norm((x0 - c0) @ r.T + c1 - x1, axis=1))
         rigid_best.append(np.concatenate(best).mean())
         w_err.append(np.abs(h.weights - w).max())
@@ -269,7 +269,7 @@ def main() -> None:
                         "head_53_targets": round(size(tmp / "hm0") / 1e6, 2)}
     cost["note"] = ("medians over items, one item each call; the skin-only baselines write the same 64 x 128 albedo; "
                     "extra = complete_head + interior_materials + write_head_asset - write_asset (the skin-only "
-                    "writer) + thumbnail of the head - thumbnail of the skin (facegen.heads.thumbnail, 64 x 128 albedo); "
+                    "writer) + thumbnail of the head - thumbnail of the skin (facegen.run.heads.thumbnail, 64 x 128 albedo); "
                     "vs_same_writer: minus write_head_asset of the skin component alone instead of write_asset")
     res["d_cost"] = cost
     res["loadavg_before_after"] = [list(load_before), list(os.getloadavg())]

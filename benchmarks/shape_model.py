@@ -21,13 +21,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from facegen import kit  # noqa: E402
-from facegen.data import load_dataset  # noqa: E402
-from facegen.evaluate import locality_report, recon_report, sample_report  # noqa: E402
-from facegen.model import load_shape_model  # noqa: E402
-from facegen.model.checkpoint import read_config  # noqa: E402
-from facegen.sample import DECODE_CHUNK, latents  # noqa: E402
 from common import cpu_name  # noqa: E402
+
+from facegen.data import load_dataset  # noqa: E402
+from facegen.io import kit
+from facegen.io.checkpoint import read_config
+from facegen.shape.evaluate import locality_report, recon_report, sample_report
+from facegen.shape.load import load_shape_model
+from facegen.shape.sample import DECODE_CHUNK, latents
 
 
 def decode_throughput(model, batch: int = DECODE_CHUNK, repeats: int = 12) -> dict:
@@ -232,7 +233,7 @@ def main() -> None:
     if args.grid:
         from facegen.io.images import write_image
         from facegen.render import contact_sheet
-        from facegen.sample import sample_faces
+        from facegen.shape.sample import sample_faces
 
         model = load_shape_model(args.model, template)
         faces = sample_faces(model, 12, seed=0)

@@ -8,15 +8,15 @@
 
 import importlib
 
-__version__ = "0.1.0"
+from .core.version import __version__
 
 # Resolved on first use, so `facegen --help` does not import torch.
 _PUBLIC = {
     "load_template": "facegen.template",
     "load_dataset": "facegen.data",
     "sample_ict": "facegen.data",
-    "load_shape_model": "facegen.model",
-    "sample_faces": "facegen.sample",
+    "load_shape_model": "facegen.shape.load",
+    "sample_faces": "facegen.shape.sample",
 }
 __all__ = [*_PUBLIC, "__version__"]
 

@@ -3,16 +3,15 @@ $FACEGEN_ICT_DIR) and skip, saying why, only where it is absent."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
+
+from facegen.core.errors import MissingInputError
+from facegen.io import kit
 
 # The tests' networks are tiny: one thread is as fast, and it keeps OpenMP threads from
 # stalling on each other when the machine is shared (a contended 2-thread op can be 100x slower).
 torch.set_num_threads(1)
-
-from facegen import kit
-from facegen.errors import MissingInputError
 
 
 @pytest.fixture(scope="session")

@@ -57,8 +57,8 @@ def tiny_trained_model(folder, epochs: int = 4):
     from pathlib import Path
 
     from facegen.data import load_dataset
-    from facegen.model import load_shape_model
-    from facegen.train import TrainConfig, train_shape
+    from facegen.shape.load import load_shape_model
+    from facegen.shape.train import TrainConfig, train_shape
 
     folder = Path(folder)
     data = tiny_dataset(folder)

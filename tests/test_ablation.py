@@ -4,11 +4,19 @@ import numpy as np
 import pytest
 from synthetic import tiny_dataset
 
-from facegen.ablation import LinearModel, _metrics, edit_suite, linear_edit, run_ablation, table_csv, table_markdown
 from facegen.data import load_dataset
-from facegen.edit import EditOptions, Handle
-from facegen.model import load_shape_model
-from facegen.train import TrainConfig, train_shape
+from facegen.shape.ablation import (
+    LinearModel,
+    _metrics,
+    edit_suite,
+    linear_edit,
+    run_ablation,
+    table_csv,
+    table_markdown,
+)
+from facegen.shape.edit import EditOptions, Handle
+from facegen.shape.load import load_shape_model
+from facegen.shape.train import TrainConfig, train_shape
 
 
 def test_the_suite_covers_every_part_with_interior_handles(template):

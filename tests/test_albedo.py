@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial import Delaunay
 
-from facegen.errors import BadInputError, WriteError
+from facegen.core.errors import BadInputError, WriteError
 from facegen.io.images import read_image, write_image
 from facegen.texture import albedo as albedo_mod
 from facegen.texture import atlas

@@ -13,23 +13,22 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
+from synthetic import grid_mesh
 
-from facegen import kit
 from facegen.assets import (
     ALLOWED_WARNINGS,
     ensure_validator,
     expression_deltas,
     glb_bytes,
+    gltf_validator,
     obj_asset_bytes,
     split_seams,
     validate_glbs,
     write_asset,
 )
-from facegen.assets import gltf_validator
-from facegen.errors import BadInputError
+from facegen.core.errors import BadInputError
+from facegen.io import kit
 from facegen.io.obj import read_obj, triangulate
-
-from synthetic import grid_mesh
 
 
 def _png(width: int = 8, height: int = 4) -> bytes:

@@ -20,7 +20,7 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from facegen.cli import main
+from facegen.commands.main import main
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_texture_cli import save_tiny_upscaler  # noqa: E402
@@ -96,8 +96,8 @@ def test_sample_writes_textured_assets_and_a_report(kit_dir, template, tex, tmp_
     for report in validate_glbs(glbs):
         assert problems(report) == []
     # The random head's shape is face 1 of `seed 4`: the sampling stream of `facegen sample`.
-    from facegen.model import load_shape_model
-    from facegen.sample import decode, sample_latents
+    from facegen.shape.load import load_shape_model
+    from facegen.shape.sample import decode, sample_latents
 
     model = load_shape_model(None, template)
     expected = decode(model, sample_latents(model, 4, [1]))[0]
@@ -160,7 +160,7 @@ def test_resume_skips_verified_items_and_redoes_tampered_ones(kit_dir, tex, tmp_
 
 
 def _facegen(*args, **kw):
-    code = "import sys; from facegen.cli import main; sys.exit(main())"
+    code = "import sys; from facegen.commands.main import main; sys.exit(main())"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.Popen([sys.executable, "-c", code, *[str(a) for a in args]], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kw)
@@ -213,7 +213,7 @@ def test_ray_backend_on_a_local_two_cpu_cluster(kit_dir, tex, tmp_path):
 
 
 def test_a_failing_item_is_listed_exit_1_and_the_others_are_written(kit_dir, tex, tmp_path, monkeypatch):
-    import facegen.heads as heads
+    import facegen.run.heads as heads
 
     real = heads.make_item
 
@@ -237,7 +237,7 @@ def test_a_failing_item_is_listed_exit_1_and_the_others_are_written(kit_dir, tex
 
 
 def test_a_full_disk_stops_with_exit_4_and_keeps_earlier_assets(kit_dir, tex, tmp_path, monkeypatch):
-    import facegen.heads as heads
+    import facegen.run.heads as heads
 
     recipe = write_recipe(tmp_path, tex, CROWD)
     out = tmp_path / "out"

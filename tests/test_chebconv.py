@@ -10,7 +10,7 @@ from safetensors.torch import load_file, save_file
 
 from facegen.meshops import build_hierarchy
 from facegen.meshops.shapes import icosphere
-from facegen.model.chebconv import ChebConv, SparseOperator, cheb_conv, csr_transpose, sparse_apply, to_torch_csr
+from facegen.shape.chebconv import ChebConv, SparseOperator, cheb_conv, csr_transpose, sparse_apply, to_torch_csr
 
 
 @pytest.fixture(scope="module")

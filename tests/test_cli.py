@@ -4,7 +4,7 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from facegen.cli import main
+from facegen.commands.main import main
 
 
 def _commands(group, prefix=()):

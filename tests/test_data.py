@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from facegen import kit
+from facegen.core.errors import BadInputError, WriteError
 from facegen.data import identity_weights, import_scans, load_dataset, sample_ict
-from facegen.errors import BadInputError, WriteError
+from facegen.io import kit
 from facegen.io.obj import PolyMesh, write_obj
 
 
@@ -144,7 +144,7 @@ def test_vertex_stack_is_cached_on_disk_and_follows_the_files(tmp_path, monkeypa
     edited file is read again, a broken cache rebuilt, a missing or short file refused."""
     import os
 
-    from facegen.errors import BadInputError, MissingInputError
+    from facegen.core.errors import BadInputError, MissingInputError
     from facegen.io.obj import read_obj_vertices
 
     monkeypatch.setenv("FACEGEN_CACHE", str(tmp_path / "cache"))

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from synthetic import tiny_trained_model
 
-from facegen.edit import EditOptions, Handle, edit, edit_sequence, edited_parts, resolve_handles
-from facegen.errors import BadInputError
+from facegen.core.errors import BadInputError
+from facegen.shape.edit import EditOptions, Handle, edit, edit_sequence, edited_parts, resolve_handles
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,6 @@
 full run on the tiny grid model (meshes, heat maps, report metrics)."""
 
 import json
-import re
 import textwrap
 
 import numpy as np
@@ -10,13 +9,13 @@ import pytest
 from click.testing import CliRunner
 from synthetic import tiny_trained_model
 
-from facegen.cli import main
+from facegen.commands.main import main
+from facegen.core.errors import BadInputError, MissingInputError
 from facegen.data import load_dataset
-from facegen.batch import run_batch
-from facegen.heads import Models
-from facegen.recipe import parse_recipe
-from facegen.errors import BadInputError, MissingInputError
 from facegen.io.obj import PolyMesh, read_obj, write_obj
+from facegen.run.batch import run_batch
+from facegen.run.heads import Models
+from facegen.run.recipe import parse_recipe
 
 GOOD = """\
 version: 1

@@ -1,4 +1,4 @@
-"""The fast eq. 2.7 editor against the reference (facegen.edit) on the tiny grid model."""
+"""The fast eq. 2.7 editor against the reference (facegen.shape.edit) on the tiny grid model."""
 
 from dataclasses import replace
 
@@ -7,9 +7,9 @@ import pytest
 import torch
 from synthetic import tiny_trained_model
 
-from facegen.edit import EditOptions, Handle, edit
-from facegen.errors import BadInputError
-from facegen.fastedit import FastEditor
+from facegen.core.errors import BadInputError
+from facegen.shape.edit import EditOptions, Handle, edit
+from facegen.shape.fastedit import FastEditor
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +93,7 @@ def test_gradient_equals_autograd_on_the_reference_loss(tiny, regularize):
     loss.backward()
 
     # the fast path: one forward, the hand-written backward
-    from facegen.fastedit import _Problem
+    from facegen.shape.fastedit import _Problem
 
     dec = editor.decoder
     problem = _Problem(dec, hv, targets, face0, 3.0, regularize)

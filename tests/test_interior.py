@@ -10,15 +10,16 @@ import struct
 import numpy as np
 import pytest
 
-from facegen import kit
 from facegen.assets import gltf_validator
-from facegen.assets.expressions import expression_deltas, head_expression_deltas
-from facegen.assets.writer import Material, head_glb_bytes, head_obj_bytes, write_head_asset
-from facegen.errors import BadInputError
-from facegen.interior import complete_head, fit_identity, kit_head, load_interior_model
+from facegen.assets.writer import head_glb_bytes, head_obj_bytes, write_head_asset
+from facegen.core.errors import BadInputError
+from facegen.core.head import Material
+from facegen.interior import complete_head, fit_identity, kit_head, load_interior_model, textures
 from facegen.interior import fit as fit_mod
-from facegen.interior import textures
+from facegen.interior.expressions import expression_deltas, head_expression_deltas
+from facegen.io import kit
 from facegen.io.obj import read_obj
+from facegen.meshops.geometry import kabsch
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +95,7 @@ def test_fit_on_kit_identity(model, kit_identity):
     for g in model.rigid:
         x0, x1 = model.neutral[g.index], ref[g.index]
         c0, c1 = x0.mean(0), x1.mean(0)
-        r = fit_mod._kabsch((x0 - c0).T @ (x1 - c1))
+        r = kabsch((x0 - c0).T @ (x1 - c1))
         best = (x0 - c0) @ r.T + c1
         assert np.abs(head.verts[g.index] - best).max() < 0.05, g.name  # w differs slightly from the truth
 
@@ -454,7 +455,7 @@ def test_preview_colours_are_the_corner_mean_of_bilinear_samples(model, skin):
     same colours, each vertex the mean of its corners' bilinear samples."""
     from dataclasses import replace
 
-    from facegen import heads
+    from facegen.run import heads
     from facegen.texture.atlas import sample_bilinear
 
     head = complete_head(model, skin)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from facegen.errors import BadInputError, MissingInputError
+from facegen.core.errors import BadInputError, MissingInputError
 from facegen.meshops import (
     adjacency_from_tris,
     build_hierarchy,
@@ -31,7 +31,6 @@ from facegen.meshops import hierarchy as hierarchy_module
 from facegen.meshops.geometry import closest_point_barycentric
 from facegen.meshops.shapes import grid, icosphere
 from facegen.template.parts import Parts
-
 
 # ---------------------------------------------------------------- fixtures
 
@@ -52,7 +51,7 @@ def grid_h():
 
 @pytest.fixture(scope="module")
 def template():
-    from facegen import kit
+    from facegen.io import kit
     from facegen.template import load_template
 
     try:

@@ -2,11 +2,10 @@ import numpy as np
 import pytest
 import trimesh
 from scipy.spatial import cKDTree
-
-from facegen.errors import BadInputError, MissingInputError
-from facegen.io.obj import PolyMesh, read_obj, triangulate, write_obj
-
 from synthetic import grid_mesh
+
+from facegen.core.errors import BadInputError, MissingInputError
+from facegen.io.obj import PolyMesh, read_obj, triangulate, write_obj
 
 
 def _mixed_mesh():
@@ -98,7 +97,7 @@ def test_read_obj_rejects_nan_and_bad_polygons(tmp_path):
 
 
 def test_failed_write_leaves_nothing(tmp_path):
-    from facegen.errors import WriteError
+    from facegen.core.errors import WriteError
 
     blocker = tmp_path / "file"
     blocker.write_text("x")

@@ -13,9 +13,9 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from facegen.cli import main
-from facegen.errors import BadInputError
-from facegen.recipe import item_spec, parse_recipe, spec_hash
+from facegen.commands.main import main
+from facegen.core.errors import BadInputError
+from facegen.run.recipe import item_spec, parse_recipe, spec_hash
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = json.loads((ROOT / "facegen" / "schemas" / "recipe.schema.json").read_text())
@@ -83,14 +83,14 @@ def test_validate_command(tmp_path, kit_dir):
 
 @pytest.fixture(scope="module")
 def models(template):
-    from facegen.heads import Models
-    from facegen.model import load_shape_model
+    from facegen.run.heads import Models
+    from facegen.shape.load import load_shape_model
 
     return Models(load_shape_model(None, template), template)
 
 
 def test_part_controls_move_only_their_sub_latent(tmp_path, template, models):
-    from facegen.heads import item_latent
+    from facegen.run.heads import item_latent
 
     p = _write(tmp_path, """\
     version: 1

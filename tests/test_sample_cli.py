@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from facegen.cli import main
+from facegen.commands.main import main
+from facegen.io.modelstore import resolve_model
 from facegen.io.obj import read_obj
-from facegen.model import resolve_model
+from facegen.shape.load import DEFAULT_SHAPE_MODEL
 
 
 @pytest.fixture(scope="module")
 def shipped(template):
-    return resolve_model(None)  # fails loudly if the default model is not installed
+    return resolve_model(None, DEFAULT_SHAPE_MODEL)  # fails loudly if the default model is not installed
 
 
 def test_sample_writes_heads_on_the_template(shipped, template, kit_dir, tmp_path):

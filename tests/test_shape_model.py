@@ -14,13 +14,13 @@ import pytest
 import torch
 from synthetic import tiny_dataset
 
+from facegen.core.errors import BadInputError
 from facegen.data import load_dataset
-from facegen.errors import BadInputError
-from facegen.model import load_shape_model
-from facegen.model.losses import contrastive_locality, kl_divergence, reconstruction_l1
-from facegen.model.partvae import ShapeModelConfig, build_model
-from facegen.sample import latents, sample_faces
-from facegen.train import TrainConfig, train_shape
+from facegen.shape.load import load_shape_model
+from facegen.shape.losses import contrastive_locality, kl_divergence, reconstruction_l1
+from facegen.shape.partvae import ShapeModelConfig, build_model
+from facegen.shape.sample import latents, sample_faces
+from facegen.shape.train import TrainConfig, train_shape
 
 TINY_RECIPE = dict(epochs=3, batch_size=4, warmup_steps=2, checkpoint_minutes=0.0, threads=1)
 
@@ -218,7 +218,7 @@ def test_two_process_ddp_run(tiny, tmp_path):
 def test_eval_recon_reproduces_the_recorded_figures(trained, tiny, tmp_path):
     from click.testing import CliRunner
 
-    from facegen.cli import main
+    from facegen.commands.main import main
 
     ds, _ = tiny
     out = tmp_path / "recon.json"
@@ -232,7 +232,7 @@ def test_eval_recon_reproduces_the_recorded_figures(trained, tiny, tmp_path):
 
 
 def test_exported_half_model_decodes_like_the_full_one(trained, tiny, tmp_path):
-    from facegen.model.checkpoint import export_model
+    from facegen.io.checkpoint import export_model
 
     _, template = tiny
     export_model(trained, tmp_path / "half", half=True)
@@ -242,14 +242,16 @@ def test_exported_half_model_decodes_like_the_full_one(trained, tiny, tmp_path):
         diff = (full.decode(z) - half.decode(z)).norm(dim=2).max()
     assert float(diff) < 0.05  # mm
     assert not (tmp_path / "half" / "train_state.json").exists()
-    size = lambda p: (p / "weights.safetensors").stat().st_size
+    def size(p):
+        return (p / "weights.safetensors").stat().st_size
+
     assert size(tmp_path / "half") < 0.6 * size(trained)
 
 
 def test_train_refuses_bad_input(tiny, tmp_path):
     from click.testing import CliRunner
 
-    from facegen.cli import main
+    from facegen.commands.main import main
 
     ds, _ = tiny
     missing = CliRunner().invoke(main, ["train", "shape", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
@@ -261,7 +263,7 @@ def test_train_refuses_bad_input(tiny, tmp_path):
 
 
 def test_standardizing_the_latent_keeps_reconstructions(trained, tiny):
-    from facegen.model.partvae import standardize_latent
+    from facegen.shape.partvae import standardize_latent
 
     ds, template = tiny
     model = load_shape_model(trained, template)
@@ -281,10 +283,10 @@ def test_standardizing_the_latent_keeps_reconstructions(trained, tiny):
 def test_the_fitted_prior_matches_the_training_latents_and_export_keeps_it(trained, tiny, tmp_path):
     from click.testing import CliRunner
 
-    from facegen.cli import main
-    from facegen.model.checkpoint import read_config
-    from facegen.model.partvae import fit_prior
-    from facegen.sample import sample_latents
+    from facegen.commands.main import main
+    from facegen.io.checkpoint import read_config
+    from facegen.shape.partvae import fit_prior
+    from facegen.shape.sample import sample_latents
 
     ds, template = tiny
     model = load_shape_model(trained, template)
@@ -313,7 +315,7 @@ def test_the_fitted_prior_matches_the_training_latents_and_export_keeps_it(train
 
 
 def test_rotation_mix_keeps_a_gaussian_distribution():
-    from facegen.train import rotation_mix
+    from facegen.shape.train import rotation_mix
 
     rng = np.random.default_rng(0)
     n, v = 400, 5
@@ -338,7 +340,7 @@ def test_rotation_mix_keeps_a_gaussian_distribution():
 
 
 def test_training_with_rotation_augment_records_it(tiny, tmp_path):
-    from facegen.errors import BadInputError as Bad
+    from facegen.core.errors import BadInputError as Bad
 
     ds, _ = tiny
     out = tmp_path / "rot"

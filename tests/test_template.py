@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import yaml
 
-from facegen.errors import BadInputError
+from facegen.core.errors import BadInputError
 from facegen.template import DEFAULT_PARTS, load_template, mirror_map
 from facegen.template.parts import format_ranges, load_parts, parse_ranges
 
@@ -46,7 +46,9 @@ def test_parts_are_connected_and_mirror_symmetric(template):
 
 
 def test_parts_follow_the_features(template):
-    part = lambda name: template.parts.names[template.part_ids[template.landmarks[name]]]
+    def part(name):
+        return template.parts.names[template.part_ids[template.landmarks[name]]]
+
     for name in ["nose_tip", "nose_bridge_upper", "nose_base", "nostril_left"]:
         assert part(name) == "nose", name
     for name in ["mouth_corner_left", "mouth_corner_right", "lip_upper_middle", "lip_lower_middle"]:
@@ -170,7 +172,7 @@ def test_parts_picture_shows_the_parts_where_they_are(template):
 
 
 def test_render_downsample_is_the_rounded_block_mean():
-    from facegen.render import _downsample
+    from facegen.render.scene import _downsample
 
     rng = np.random.default_rng(3)
     for s in (2, 3):
@@ -180,7 +182,7 @@ def test_render_downsample_is_the_rounded_block_mean():
 
 
 def test_normal_sums_with_incidence_equal_bincount(template):
-    from facegen.render import incidence, normal_sums
+    from facegen.meshops.normals import incidence, normal_sums
 
     v = template.verts + np.random.default_rng(5).normal(0, 0.2, template.verts.shape)
     tris = np.asarray(template.tris)

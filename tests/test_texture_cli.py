@@ -13,10 +13,10 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from facegen.commands.texture import register
+from facegen.io.checkpoint import save_checkpoint
 from facegen.io.images import read_image, write_image
-from facegen.model.checkpoint import save_checkpoint
 from facegen.texture.albedo import from_srgb8
-from facegen.texture.commands import register
 from facegen.texture.upscaler import Upscaler, UpscalerConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -28,7 +28,7 @@ TINY_UP = UpscalerConfig(scale=2, features=8, blocks=1, rdb_per_block=1, dense_l
 
 
 def make_cli() -> click.Group:
-    """A fresh root with the three groups the real CLI has, so tests do not change facegen.cli.main."""
+    """A fresh root with the three groups the real CLI has, so tests do not change facegen.commands.main.main."""
 
     @click.group()
     def root():
@@ -67,7 +67,7 @@ def test_register_adds_every_command_and_each_has_help():
 
 
 def test_register_on_the_real_cli():
-    from facegen.cli import main
+    from facegen.commands.main import main
 
     register(main)
     assert "sample" in main.commands["texture"].commands

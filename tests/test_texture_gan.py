@@ -13,15 +13,13 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from facegen.errors import BadInputError
+from facegen.core.errors import BadInputError
+from facegen.io.checkpoint import save_checkpoint
 from facegen.io.images import write_image
-from facegen.model.checkpoint import save_checkpoint
 from facegen.texture.ada import AdaController, augment
 from facegen.texture.gan import Discriminator, GanConfig, Generator, ModulatedConv, count_params, item_inputs
 from facegen.texture.sample import load_texture_gan, sample_albedo
 from facegen.texture.train_gan import GanTrainConfig, train_texture_gan
-
-
 
 TINY = GanConfig(height=16, width=32, z_dim=8, w_dim=8, mapping_layers=2, channel_base=64, channel_max=16)
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from facegen.errors import BadInputError
+from facegen.core.errors import BadInputError
+from facegen.io.checkpoint import save_checkpoint
 from facegen.texture import evaluate as ev
-from facegen.model.checkpoint import save_checkpoint
 from facegen.texture.albedo import downsample_atlas, from_srgb8, load_albedo_set, to_srgb8
 from facegen.texture.sample import load_upscaler
 from facegen.texture.train_upscaler import (

@@ -14,10 +14,10 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
-from ..errors import BadInputError, MissingInputError
+from ..core.errors import BadInputError, MissingInputError
 
 VALIDATOR_PACKAGE = "gltf-validator"
 VALIDATOR_VERSION = "2.0.0-dev.3.10"

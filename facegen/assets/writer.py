@@ -22,21 +22,19 @@ import json
 import os
 import re
 import struct
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Iterable, Sequence
 
 import numpy as np
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
+from ..core.head import ALPHA_MODES, MATERIAL, ROUGHNESS, Material
 from ..io.atomic import atomic_write_bytes
 from ..io.obj import face_lines, fixed_lines, mtl_bytes, triangulate
 from ..meshops.geometry import check_finite
-from ..render import incidence, normal_sums, vertex_normals
+from ..meshops.normals import incidence, unit_normals, vertex_normals
 
-MATERIAL = "skin"
-ROUGHNESS = 0.6
 MM_TO_M = 0.001
 FORMATS = ("obj", "glb")
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -162,7 +160,6 @@ def _skin_obj_tail(template) -> bytes:
     uv = np.asarray(template.uvs, dtype=np.float64) * np.array([0.5, 1.0])
     text = fixed_lines("vt", uv).decode("ascii") + f"usemtl {MATERIAL}\n"
     return (text + face_lines(template.polys, template.poly_uvs, {}, MATERIAL)).encode("ascii")
-
 
 
 # --------------------------------------------------------------------------- glTF
@@ -336,36 +333,6 @@ def write_asset(
 # ``verts`` (-1 pads), ``uvs`` (U, 2) in its material image's space (origin bottom-left) and
 # ``poly_uvs`` (F, 4). Components may share vertices (the sockets use the skin's seam vertices).
 
-ALPHA_MODES = ("OPAQUE", "MASK", "BLEND")
-
-
-@dataclass(frozen=True)
-class Material:
-    """One material of a multi-component asset.
-
-    texture_png: the base colour map (PNG bytes; RGBA for alpha) or None for a flat colour
-    base_color:  RGBA factor (multiplies the map), linear in glTF, ``Kd`` / ``d`` in the MTL
-    alpha_mode:  'OPAQUE', 'MASK' (with alpha_cutoff) or 'BLEND'
-    image:       optionally the map as the (H, W, C) uint8 array it was encoded from, so previews
-                 need not decode it (not written; the PNG is what the files carry)
-    The map is written as ``<id>_<name>.png`` (``<id>_albedo.png`` for ``skin``).
-    """
-
-    name: str
-    texture_png: bytes | None = None
-    base_color: tuple = (1.0, 1.0, 1.0, 1.0)
-    roughness: float = ROUGHNESS
-    metallic: float = 0.0
-    alpha_mode: str = "OPAQUE"
-    alpha_cutoff: float = 0.5
-    double_sided: bool = False
-    image: np.ndarray | None = field(default=None, compare=False, repr=False)
-
-    def file_name(self, asset_id: str) -> str | None:
-        if self.texture_png is None:
-            return None
-        return f"{asset_id}_albedo.png" if self.name == MATERIAL else f"{asset_id}_{self.name}.png"
-
 
 _DIGESTS: dict = {}
 
@@ -511,30 +478,19 @@ def head_obj_bytes(head, *, asset_id: str, materials: Sequence[Material] = (), a
     return text.encode("utf-8") + fixed_lines("v", v) + _head_obj_faces(comps), _mtl_head(asset_id, mats, used)
 
 
-def _fast_normals(v: np.ndarray, tris: np.ndarray, incidence=None) -> np.ndarray:
-    """Area-weighted unit vertex normals (V, 3) float64 (vertices without area: +z);
-    ``incidence`` as normal_sums takes it."""
-    n = normal_sums(v, tris, incidence)
-    length = np.sqrt(np.einsum("ij,ij->i", n, n))
-    flat = length <= 1e-12
-    n /= np.where(flat, 1.0, length)[:, None]
-    n[flat] = (0.0, 0.0, 1.0)
-    return n
-
-
 def head_normals(head) -> np.ndarray:
     """(V, 3) float64 unit vertex normals of a complete head, as its glTF carries them."""
     return _head_normals(head, _checked_head(head), tuple(head.components))
 
 
 def _head_normals(head, v: np.ndarray, comps: tuple) -> np.ndarray:
-    """_fast_normals of the whole head, but a rigid piece (a component with ``rest_normals``,
+    """unit_normals of the whole head, but a rigid piece (a component with ``rest_normals``,
     its normals in its own frame, and its (R, t) in ``head.rigid``; no other component uses its
     vertices) takes those turned by R: about a third of a complete head's triangles are rigid."""
     rigid = getattr(head, "rigid", None) or {}
     fixed = [c for c in comps if getattr(c, "rest_normals", None) is not None and c.name in rigid]
     shaded = tuple(c for c in comps if c not in fixed)
-    normals = _fast_normals(v, _head_tris(shaded), _per_components(_head_incidence, (shaded, len(v))))
+    normals = unit_normals(v, _head_tris(shaded), _per_components(_head_incidence, (shaded, len(v))))
     for c in fixed:
         a, b = c.vertex_range
         normals[a : b + 1] = c.rest_normals @ np.asarray(rigid[c.name][0], dtype=np.float64).T

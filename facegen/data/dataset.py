@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BadInputError, MissingInputError
+from ..core.errors import BadInputError, MissingInputError
 
 FORMAT = "facegen-dataset"
 VERSION = 1

@@ -11,8 +11,8 @@ import os
 import numpy as np
 from tqdm import tqdm
 
-from .. import kit
-from ..errors import BadInputError
+from ..core.errors import BadInputError
+from ..io import kit
 from ..io.atomic import atomic_dir
 from .dataset import base_meta, load_dataset, write_meta
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..errors import BadInputError, MissingInputError
+from ..core.errors import BadInputError, MissingInputError
 from ..io.atomic import atomic_dir
 from ..io.obj import read_obj
 from .dataset import base_meta, load_dataset, write_meta

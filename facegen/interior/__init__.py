@@ -2,9 +2,8 @@
 eyeballs, lacrimal fluid, eye blend and occlusion, eyelashes) fitted to any skin of the
 template's topology, with procedural maps for its materials (docs/interior.md)."""
 
+from ..core.head import Component, Head
 from .fit import (
-    Component,
-    Head,
     InteriorModel,
     complete_head,
     fit_identity,

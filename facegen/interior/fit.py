@@ -37,8 +37,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .. import kit
-from ..errors import BadInputError
+from ..core.errors import BadInputError
+from ..core.head import Component, Head
+from ..io import kit
+from ..meshops.geometry import kabsch
 
 KIT_VERTS = 26719
 KIT_POLYS = 26384
@@ -130,34 +132,6 @@ def material_uv(material: str, uv: np.ndarray, iris: np.ndarray | None = None) -
 
 
 @dataclass(frozen=True, eq=False)
-class Component:
-    """One piece of a complete head.
-
-    name:         'skin', 'mouth_socket', 'eyeball_left', ... (SPECS order)
-    material:     its material's name (one material per component)
-    poly_index:   (F,) int64 the kit's polygon indices
-    polys:        (F, 4) int64 vertex indices into the head's 26,719 vertices, -1 pads triangles
-    uvs:          (U, 2) float64 coordinates in the material's image, origin bottom-left
-    poly_uvs:     (F, 4) int64 indices into ``uvs``, -1 pads
-    vertex_range: (first, last) inclusive: the component's own vertices (sockets also use skin
-                  vertices along the seam)
-    rigid:        True for the eyeballs and the two sets of teeth
-    rest_normals: rigid pieces: (n, 3) unit vertex normals of its own vertices in the kit's
-                  neutral, which Head.rigid's R turns into the head's (the writer uses them)
-    """
-
-    name: str
-    material: str
-    poly_index: np.ndarray
-    polys: np.ndarray
-    uvs: np.ndarray
-    poly_uvs: np.ndarray
-    vertex_range: tuple[int, int]
-    rigid: bool
-    rest_normals: np.ndarray | None = None
-
-
-@dataclass(frozen=True, eq=False)
 class _Rigid:
     name: str
     index: np.ndarray  # (n,) vertex indices
@@ -215,79 +189,17 @@ class InteriorModel:
         return tuple(dict.fromkeys(c.material for c in self.components))
 
 
-@dataclass(frozen=True, eq=False)
-class Head:
-    """A complete head.
-
-    verts:            (26719, 3) float64 mm; rows 0-11247 are the given skin, unchanged but
-                      for lips pushed out of the teeth (``lip_push_mm``)
-    components:       the model's components (name, polygons, UVs, material)
-    weights:          (100,) the fitted identity weights
-    skin_residual_mm: mean distance between the given skin and its fit, mm
-    skin_residual_max_mm: the largest such distance
-    rigid:            {component name: (R (3, 3), t (3,))}, head = neutral @ R.T + t for
-                      the eyeballs and the teeth
-    retreat_mm:       {'eyelids_left' | 'eyelids_right' | 'lips': mm} how far collision
-                      resolution moved the left / right eyeball and the teeth (with gums and
-                      tongue) back; empty when not resolved
-    lip_push_mm:      the largest move of a lip vertex out of a tooth, where moving the
-                      teeth back MAX_RETREAT_MM was not enough (0 for most heads)
-    """
-
-    verts: np.ndarray
-    components: tuple[Component, ...]
-    weights: np.ndarray
-    skin_residual_mm: float
-    skin_residual_max_mm: float
-    rigid: dict
-    retreat_mm: dict = field(default_factory=dict)
-    lip_push_mm: float = 0.0
-
-    def component(self, name: str) -> Component:
-        for c in self.components:
-            if c.name == name:
-                return c
-        raise BadInputError(f"unknown component '{name}'")
-
-    def morph_targets(self, deltas) -> list[tuple[str, np.ndarray]]:
-        """The kit-frame full-head deltas (facegen.assets.expressions.head_expression_deltas)
-        on this head: each rigid piece's delta is turned by its rotation, so an expression moves
-        the head's own teeth and eyeballs rigidly; deformable vertices keep the kit's delta.
-
-        deltas: [(name, (26719, 3) mm)] -> [(name, (26719, 3) float32 mm)].
-        """
-        out = []
-        for name, d in deltas:
-            d = np.asarray(d, dtype=np.float32)
-            if d.shape != (KIT_VERTS, 3):
-                raise BadInputError(f"has shape {d.shape}, expected {(KIT_VERTS, 3)}", key=f"deltas '{name}'")
-            turned = None
-            for comp in self.components:
-                if not comp.rigid:
-                    continue
-                a, b = comp.vertex_range
-                block = d[a : b + 1]
-                if not block.any():
-                    continue
-                if turned is None:
-                    turned = d.copy()
-                r = self.rigid[comp.name][0].astype(np.float32)
-                turned[a : b + 1] = block @ r.T
-            out.append((name, d if turned is None else turned))
-        return out
-
-
 # --------------------------------------------------------------------------- building
 
 
 def load_interior_model(src: str | os.PathLike | None = None) -> InteriorModel:
-    """The interior model of the kit found as facegen.kit.find_kit(src) finds it (cached)."""
+    """The interior model of the kit found as facegen.io.kit.find_kit(src) finds it (cached)."""
     return _interior_model(kit.find_kit(src))
 
 
 @functools.lru_cache(maxsize=2)
 def _interior_model(folder: Path) -> InteriorModel:
-    from ..blas import one_thread
+    from ..core.blas import one_thread
 
     # One BLAS thread: the SVD's last bits depend on the thread count, and the float32 basis
     # would carry them into every head (assets must not depend on the worker).
@@ -379,8 +291,8 @@ def _build_interior_model(folder: Path) -> InteriorModel:
 
 
 def _components(polys, poly_uvs, uvs, folder, neutral) -> tuple[Component, ...]:
-    from ..assets.writer import _fast_normals
     from ..io.obj import triangulate
+    from ..meshops.normals import unit_normals
 
     out = []
     for spec in SPECS:
@@ -410,7 +322,7 @@ def _components(polys, poly_uvs, uvs, folder, neutral) -> tuple[Component, ...]:
         local[corner] = inverse.ravel()
         rest = None
         if spec.rigid:
-            rest = _fast_normals(neutral[v0 : v1 + 1], triangulate(pp) - v0)
+            rest = unit_normals(neutral[v0 : v1 + 1], triangulate(pp) - v0)
         out.append(Component(name=spec.name, material=spec.material, poly_index=idx, polys=pp,
                              uvs=img[first], poly_uvs=local, vertex_range=spec.verts, rigid=spec.rigid,
                              rest_normals=rest))
@@ -491,13 +403,6 @@ def fit_identity(model: InteriorModel, skin_mm, *, ridge: float | None = None) -
     return w, (r - fitted).reshape(-1, 3)
 
 
-def _kabsch(h: np.ndarray) -> np.ndarray:
-    """The rotation R maximizing trace(R H) for H = sum x0c^T xc (3, 3): x ~ R x0."""
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
-    return vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-
-
 def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None, resolve: bool = True) -> Head:
     """The given skin with the kit's interior fitted to it (see the module docstring).
 
@@ -518,7 +423,7 @@ def complete_head(model: InteriorModel, skin_mm, *, ridge: float | None = None, 
     for g in model.rigid:
         h = g.h0 + np.tensordot(w, g.hk, 1)
         centroid = g.centroid + w @ g.dbar
-        r = _kabsch(h)
+        r = kabsch(h)
         verts[g.index] = g.centred @ r.T + centroid
         rigid[g.name] = (r, centroid - r @ g.centroid)
     # Twins sit on their skin vertex exactly.
@@ -894,7 +799,7 @@ def penetrations(model: InteriorModel, head, *, rings: int = 3) -> dict:
     verts = head.verts if hasattr(head, "verts") else head
     base = _neutral_depths(model, rings)
     out = {}
-    for key, (idx, depth) in penetration_depths(model, verts, rings=rings).items():
+    for key, (_idx, depth) in penetration_depths(model, verts, rings=rings).items():
         out[key] = float(depth.max(initial=0.0))
         out[key + "_excess"] = float(np.maximum(depth - base[key], 0.0).max(initial=0.0))
     return out

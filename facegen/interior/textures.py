@@ -32,9 +32,9 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from .. import kit
-from ..blas import single_threaded
-from ..assets.writer import Material
+from ..core.blas import single_threaded
+from ..core.head import Material
+from ..io import kit
 from ..io.images import png_bytes
 from ..io.npzcache import cache_dir, from_arrays, read_arrays, to_arrays, write_arrays
 from ..io.obj import triangulate
@@ -75,7 +75,7 @@ CONJUNCTIVA_RGB = np.array([0.80, 0.55, 0.52])
 
 def _built_once(fn):
     """Cache an item-independent builder (per model and size), built on one BLAS thread so its
-    bits do not depend on the machine's thread count (facegen.blas)."""
+    bits do not depend on the machine's thread count (facegen.core.blas)."""
     return functools.lru_cache(maxsize=4)(single_threaded(fn))
 
 
@@ -553,7 +553,7 @@ def _static_png(model: InteriorModel, which: str, px: int) -> bytes:
 
 def interior_materials(model: InteriorModel, seed: int, index: int, *, eyes_px: int = EYES_PX,
                        static_px: dict | None = None, look: InteriorLook | None = None) -> list:
-    """The interior's materials (facegen.assets.writer.Material) for item (seed, index).
+    """The interior's materials (facegen.core.head.Material) for item (seed, index).
 
     The skin's material is the writer's (from the albedo); these are ``sockets``,
     ``teeth_gums``, ``eyes``, ``lacrimal_fluid``, ``eye_blend``, ``eye_occlusion``,

@@ -10,10 +10,10 @@ import contextlib
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
-from ..errors import WriteError
+from ..core.errors import WriteError
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BadInputError, MissingInputError, WriteError
+from ..core.errors import BadInputError, MissingInputError, WriteError
 from .atomic import atomic_path
 
 

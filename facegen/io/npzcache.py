@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import WriteError
+from ..core.errors import WriteError
 from .atomic import atomic_path
 
 CACHE_ENV = "FACEGEN_CACHE"

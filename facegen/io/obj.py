@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import BadInputError, MissingInputError
+from ..core.errors import BadInputError, MissingInputError
 from .atomic import atomic_write_bytes
 
 
@@ -198,7 +198,7 @@ def fixed_lines(tag: str, values: np.ndarray) -> bytes:
     # round the other way from the exact binary value: ask Python for those digits.
     tie = np.abs(np.abs(scaled - np.floor(scaled)) - 0.5) < 1e-6
     if tie.any():
-        q[tie] = [int(("%.6f" % x).replace(".", "")) for x in np.abs(a[tie]).tolist()]
+        q[tie] = [int(("%.6f" % x).replace(".", "")) for x in np.abs(a[tie]).tolist()]  # noqa: UP031 (the OBJ writer's exact rounding of ties)
     whole, frac = np.divmod(q, 1_000_000)
     words = np.empty((n, k, 3), dtype="<u4")
     words[..., 0] = _W_HEAD[whole // 10]

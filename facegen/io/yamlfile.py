@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from ..errors import BadInputError, MissingInputError
+from ..core.errors import BadInputError, MissingInputError
 
 
 def read_yaml_mapping(path: str | os.PathLike, what: str) -> dict:
@@ -53,12 +53,12 @@ class Located:
     def _child_key(self, k) -> str:
         return f"{self.key}[{k}]" if isinstance(k, int) else (f"{self.key}.{k}" if self.key else str(k))
 
-    def child(self, k) -> "Located":
+    def child(self, k) -> Located:
         node = self._lines[k] if self._lines is not None else None
         line, sub = node if node is not None else (self.line, None)
         return Located(self.file, self.value[k], line, self._child_key(k), sub)
 
-    def mapping(self, required: tuple[str, ...] = (), optional: tuple[str, ...] = ()) -> "Located":
+    def mapping(self, required: tuple[str, ...] = (), optional: tuple[str, ...] = ()) -> Located:
         """Require a mapping with exactly these keys (unknown keys are errors, with a hint)."""
         if not isinstance(self.value, dict):
             self.fail(f"expected a mapping, got {_kind(self.value)}")
@@ -80,7 +80,7 @@ class Located:
             self.fail(f"missing required key '{k}'", key=self._child_key(k))
         return default
 
-    def items(self) -> list["Located"]:
+    def items(self) -> list[Located]:
         if not isinstance(self.value, list):
             self.fail(f"expected a list, got {_kind(self.value)}")
         return [self.child(i) for i in range(len(self.value))]

@@ -1,7 +1,7 @@
 """Mesh operations for the graph VAE: Laplacians, the CoMA-style sampling hierarchy, geometry.
 
 Data flow: ``hierarchy_for_template(template)`` -> ``Hierarchy`` (levels with triangles and
-scaled Laplacians, down and up matrices) -> ``facegen.model.chebconv`` turns them into buffers.
+scaled Laplacians, down and up matrices) -> ``facegen.shape.chebconv`` turns them into buffers.
 """
 
 from .hierarchy import (

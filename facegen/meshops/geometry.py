@@ -64,7 +64,7 @@ def checked_points(values, n: int, key: str, need: str = "") -> np.ndarray:
 
     ``need`` says in the message what requires n points (e.g. "the template 'x'").
     """
-    from ..errors import BadInputError
+    from ..core.errors import BadInputError
 
     try:
         v = np.asarray(values, dtype=np.float64)
@@ -79,7 +79,7 @@ def checked_points(values, n: int, key: str, need: str = "") -> np.ndarray:
 def check_finite(v: np.ndarray, key: str) -> None:
     """BadInputError naming ``key`` and the first bad row if (V, 3) ``v`` holds NaN or inf (one
     sum shows it, NaN or inf - inf; only then is the row found)."""
-    from ..errors import BadInputError
+    from ..core.errors import BadInputError
 
     if np.isfinite(v.sum()):
         return
@@ -87,3 +87,10 @@ def check_finite(v: np.ndarray, key: str) -> None:
     if not finite.all():
         bad = np.nonzero(~finite)[0]
         raise BadInputError(f"{len(bad)} vertices are not finite (NaN or inf), the first is {int(bad[0])}", key=key)
+
+
+def kabsch(h: np.ndarray) -> np.ndarray:
+    """The rotation R maximizing trace(R H) for H = sum x0c^T xc (3, 3): x ~ R x0."""
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    return vt.T @ np.diag([1.0, 1.0, d]) @ u.T

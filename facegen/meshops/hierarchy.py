@@ -9,14 +9,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
 from ..io.npzcache import cache_dir, read_arrays, write_arrays
 from .laplacian import adjacency_from_tris, scaled_laplacian
 from .sampling import coarse_size, decimate, down_matrix, submesh, up_matrix
@@ -88,7 +88,7 @@ class Hierarchy:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays) -> "Hierarchy":
+    def from_arrays(cls, arrays) -> Hierarchy:
         factors = tuple(float(f) for f in np.asarray(arrays["factors"]))
         levels = [
             Level(verts=np.asarray(arrays[f"level{i}.verts"]), tris=np.asarray(arrays[f"level{i}.tris"]),

@@ -23,7 +23,7 @@ import fast_simplification
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
 from .geometry import closest_point_barycentric
 from .laplacian import adjacency_from_tris
 

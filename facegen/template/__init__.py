@@ -22,8 +22,8 @@ import scipy.sparse as sp
 import yaml
 from scipy.spatial import cKDTree
 
-from .. import kit
-from ..errors import BadInputError
+from ..core.errors import BadInputError
+from ..io import kit
 from ..io.obj import PolyMesh, read_obj, triangulate
 from ..io.yamlfile import read_yaml_mapping
 from .parts import Parts, check_parts, load_parts
@@ -195,7 +195,7 @@ def load_template(
     landmarks: str | os.PathLike | None = None,
     units: str = "mm",
 ) -> Template:
-    """The ICT template (from ``src``, see ``facegen.kit.find_kit``) or a studio template.
+    """The ICT template (from ``src``, see ``facegen.io.kit.find_kit``) or a studio template.
 
     A studio template is an OBJ (``mesh``, with UVs) plus a parts file and an optional
     landmarks file (YAML ``name: vertex``); ``units`` says the OBJ's unit (mm, cm or m).

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
 from ..io.atomic import atomic_write_bytes
 from ..io.yamlfile import read_yaml_mapping
 
@@ -92,7 +92,7 @@ def load_parts(path: str | os.PathLike, vertex_count: int) -> Parts:
     doc = read_yaml_mapping(path, "parts file")
     unknown = set(doc) - {"version", "vertex_count", "parts"}
     if unknown:
-        raise BadInputError(f"unknown key (expected version, vertex_count, parts)", path=path, key=sorted(unknown)[0])
+        raise BadInputError("unknown key (expected version, vertex_count, parts)", path=path, key=sorted(unknown)[0])
     if doc.get("version") != PARTS_VERSION:
         raise BadInputError(f"unsupported version {doc.get('version')!r}, expected {PARTS_VERSION}", path=path, key="version")
     if doc.get("vertex_count", vertex_count) != vertex_count:

@@ -18,7 +18,7 @@ import argparse
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from .. import kit
+from ..io import kit
 from . import adjacency, ict_skin_mesh, mirror_map
 from .parts import Parts, save_parts
 

@@ -160,5 +160,5 @@ class AdaController:
                 "batch": self.batch, "p_max": self.p_max}
 
     @classmethod
-    def from_state(cls, d: dict) -> "AdaController":
+    def from_state(cls, d: dict) -> AdaController:
         return cls(**d)

@@ -25,11 +25,20 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ..errors import BadInputError, MissingInputError
+from ..core.errors import BadInputError, MissingInputError
 from ..io.atomic import atomic_dir
 from ..io.images import read_image, write_image
 from . import atlas as atlas_mod
-from .skin import LIP_EPIDERMIS_MM, LIP_OXYGENATION, SkinLUT, hair_rgb, linear_rgb_to_lab, linear_to_srgb, skin_rgb, srgb_to_linear
+from .skin import (
+    LIP_EPIDERMIS_MM,
+    LIP_OXYGENATION,
+    SkinLUT,
+    hair_rgb,
+    linear_rgb_to_lab,
+    linear_to_srgb,
+    skin_rgb,
+    srgb_to_linear,
+)
 
 SET_FORMAT = "facegen-albedo"
 SET_VERSION = 1
@@ -466,7 +475,7 @@ class _Surface:
     points: np.ndarray
     channels: np.ndarray
     theta: np.ndarray
-    coarse: "_Surface | None"
+    coarse: _Surface | None
     link: tuple[np.ndarray, np.ndarray] | None
     tri_order: np.ndarray
     tri_start: np.ndarray

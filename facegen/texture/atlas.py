@@ -20,7 +20,6 @@ copying pixels. The map is cached in memory per (template hash, tile_px, gutter_
 from __future__ import annotations
 
 import functools
-
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -97,7 +96,6 @@ def rasterize(tri_px: np.ndarray, height: int, width: int) -> tuple[np.ndarray, 
     Degenerate (zero-area) triangles are skipped.
     """
     tri_px = np.asarray(tri_px, dtype=np.float64)
-    n = len(tri_px)
     tri_img = np.full(height * width, -1, dtype=np.int32)
     bary_img = np.zeros((height * width, 3), dtype=np.float32)
     lo = np.ceil(tri_px.min(1) - 0.5 - 1e-9).astype(np.int64)  # first texel whose centre >= min
@@ -159,7 +157,7 @@ def closest_barycentric(points: np.ndarray, tri_px: np.ndarray) -> np.ndarray:
     inside = (w >= 0).all(1)
     best_d = np.where(inside, 0.0, np.inf)
     # Outside: the closest point is on one of the three edges.
-    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    for i, j in ((0, 1), (1, 2), (2, 0)):
         p, q = tri_px[:, i], tri_px[:, j]
         e = q - p
         t = np.clip(((points - p) * e).sum(1) / np.maximum((e * e).sum(1), 1e-24), 0.0, 1.0)
@@ -331,7 +329,7 @@ def preview_mesh(template, levels: int = 2) -> tuple[np.ndarray, np.ndarray, np.
     Phong tessellation (Boubekeur and Alexa 2008, blend 0.75) so the surface stays smooth.
     Returns (verts (V', 3) mm, tris (T', 3), corner_uvs (T', 3, 2) atlas UVs of each corner).
     """
-    from ..render import vertex_normals
+    from ..meshops.normals import vertex_normals
 
     verts = np.asarray(template.verts, dtype=np.float64)
     tris = np.asarray(template.tris, dtype=np.int64)

@@ -44,7 +44,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
 
 LRELU_GAIN = math.sqrt(2.0)
 
@@ -109,7 +109,7 @@ class GanConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_json(cls, d: dict, path=None) -> "GanConfig":
+    def from_json(cls, d: dict, path=None) -> GanConfig:
         fields = {f.name for f in dataclasses.fields(cls)}
         extra = sorted(set(d) - fields)
         if extra:

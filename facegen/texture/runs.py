@@ -3,7 +3,7 @@
 A run folder holds
 
 * ``config.json`` + ``weights.safetensors``: the model to sample from (written by
-  :func:`facegen.model.checkpoint.save_checkpoint`; config last);
+  :func:`facegen.io.checkpoint.save_checkpoint`; config last);
 * ``train_state.safetensors`` + ``train_state.json``: everything else a resume needs (all
   networks, optimizer moments, the step, ADA's p, the data RNG), tensors only, never pickled;
   written after the model, so a resumable state always has its weights;
@@ -21,7 +21,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
 from ..io.atomic import atomic_path, atomic_write_bytes
 
 STATE_TENSORS = "train_state.safetensors"
@@ -138,7 +138,7 @@ def ensure_dir(path: str | os.PathLike) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        from ..errors import WriteError
+        from ..core.errors import WriteError
 
         raise WriteError(f"cannot create the folder ({e.strerror})", path=path) from None
     return path

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..errors import BadInputError, MissingInputError
+from ..core.errors import BadInputError
 from ..io.atomic import atomic_write_bytes
+from ..io.checkpoint import load_state_into
 from ..io.images import write_image
-from ..model.checkpoint import load_state_into, read_config, read_weights
-from ..model.store import model_dirs
+from ..io.modelstore import read_model, resolve_model
 from .albedo import to_srgb8
 from .gan import GanConfig, Generator, item_inputs
 from .upscaler import Upscaler, UpscalerConfig, upscale_tiled
@@ -34,30 +34,9 @@ DEFAULT_UPSCALER = "texture-upscaler"
 BATCH = 16
 
 
-def resolve_model(name: str | os.PathLike | None, default: str) -> Path:
-    """A model folder: ``name`` as a path when it exists, else a folder of that name in the model dirs."""
-    name = default if name is None else name
-    p = Path(name)
-    if p.exists():
-        return p
-    for d in model_dirs():
-        if (d / str(name) / "config.json").exists():
-            return d / str(name)
-    raise MissingInputError(f"model not found (searched {', '.join(str(d) for d in model_dirs())})", path=name)
-
-
-def _load(path, kind: str):
-    folder = Path(path)
-    config = read_config(folder)
-    if config.get("kind") != kind:
-        raise BadInputError(f"is a '{config.get('kind')}' model, expected '{kind}'", path=folder / "config.json",
-                            key="kind")
-    return folder, config, read_weights(folder)
-
-
 def load_texture_gan(name: str | os.PathLike | None = None) -> Generator:
     """The generator of a texture-GAN model folder (config.json + weights.safetensors), in eval mode."""
-    folder, config, weights = _load(resolve_model(name, DEFAULT_GAN), "texture-gan")
+    folder, config, weights = read_model(resolve_model(name, DEFAULT_GAN), "texture-gan")
     G = Generator(GanConfig.from_json(config.get("gan", {}), path=folder / "config.json"))
     load_state_into(G, {k: v.float() for k, v in weights.items()}, folder)
     G.source = folder
@@ -67,7 +46,7 @@ def load_texture_gan(name: str | os.PathLike | None = None) -> Generator:
 
 def load_upscaler(name: str | os.PathLike | None = None) -> Upscaler:
     """The network of an upscaler model folder, in eval mode."""
-    folder, config, weights = _load(resolve_model(name, DEFAULT_UPSCALER), "texture-upscaler")
+    folder, config, weights = read_model(resolve_model(name, DEFAULT_UPSCALER), "texture-upscaler")
     net = Upscaler(UpscalerConfig.from_json(config.get("upscaler", {}), path=folder / "config.json"))
     load_state_into(net, {k: v.float() if v.is_floating_point() else v for k, v in weights.items()}, folder)
     net.source = folder
@@ -168,4 +147,4 @@ def write_texture_samples(model: Generator, count: int, seed: int, out: str | os
 
 
 __all__ = ["load_texture_gan", "load_upscaler", "sample_albedo", "sample_encoded", "write_texture_samples",
-           "resolve_model", "to_srgb8"]
+           "to_srgb8"]

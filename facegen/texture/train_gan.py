@@ -24,9 +24,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
+from ..io.checkpoint import save_checkpoint
 from ..io.images import write_image
-from ..model.checkpoint import save_checkpoint
 from . import runs
 from .ada import AdaController, augment
 from .albedo import load_albedo_set

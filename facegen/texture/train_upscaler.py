@@ -26,9 +26,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
+from ..io.checkpoint import save_checkpoint
 from ..io.images import write_image
-from ..model.checkpoint import save_checkpoint
 from . import runs
 from .albedo import load_albedo_set
 from .upscaler import DegradeConfig, Upscaler, UpscalerConfig, bicubic_up, blur, count_params, degrade
@@ -164,10 +164,10 @@ def with_layout(arch: UpscalerConfig, cfg: UpscalerTrainConfig, map_shape) -> Up
 def init_from(net: Upscaler, name) -> dict:
     """Load another upscaler's weights into ``net`` (the layout parts may be missing from them);
     returns where they came from, for the new model's config."""
-    from ..model.checkpoint import load_state_into
-    from .sample import _load, resolve_model
+    from ..io.checkpoint import load_state_into
+    from ..io.modelstore import read_model, resolve_model
 
-    folder, config, weights = _load(resolve_model(name, KIND), KIND)
+    folder, config, weights = read_model(resolve_model(name, KIND), KIND)
     state = {k: v.float() if v.is_floating_point() else v for k, v in weights.items()}
     layout_names = tuple(k for k in net.state_dict() if k.startswith(("gain.", "layout_")))
     state = {k: v for k, v in state.items() if k not in layout_names}  # the new map replaces an old one

@@ -45,7 +45,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..errors import BadInputError
+from ..core.errors import BadInputError
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,7 @@ class UpscalerConfig:
         return d
 
     @classmethod
-    def from_json(cls, d: dict, path=None) -> "UpscalerConfig":
+    def from_json(cls, d: dict, path=None) -> UpscalerConfig:
         fields = {f.name for f in dataclasses.fields(cls)}
         extra = sorted(set(d) - fields)
         if extra:

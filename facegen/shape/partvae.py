@@ -15,7 +15,7 @@ scalar over all coordinates, mm) come from the training split. Inputs and output
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -51,7 +51,7 @@ class ShapeModelConfig:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ShapeModelConfig":
+    def from_dict(cls, d: dict) -> ShapeModelConfig:
         known = {f for f in cls.__dataclass_fields__}
         unknown = set(d) - known
         if unknown:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BadInputError, MissingInputError
-from .io.obj import PolyMesh, read_obj, read_obj_vertices
+from ..core.errors import BadInputError, MissingInputError
+from .obj import PolyMesh, read_obj, read_obj_vertices
 
 CM_TO_MM = 10.0
 SKIN_VERTS = 11248  # face 0-9408 plus head and neck 9409-11247
@@ -36,10 +36,10 @@ def find_kit(src: str | os.PathLike | None = None) -> Path:
     elif os.environ.get(ENV_VAR):
         candidates.append((f"${ENV_VAR}", Path(os.environ[ENV_VAR])))
     else:
-        repo = Path(__file__).resolve().parents[1]
+        repo = Path(__file__).resolve().parents[2]
         candidates.append(("default", repo.parent / "shared" / "ICT-FaceKit"))
         candidates.append(("default", Path.cwd().parent / "shared" / "ICT-FaceKit"))
-    for origin, path in candidates:
+    for _origin, path in candidates:
         for folder in (path, path / "FaceXModel"):
             if (folder / _NEUTRAL).is_file():
                 return folder.resolve()
@@ -104,7 +104,7 @@ def vertex_stack(paths: list[Path], vertex_count: int, *, missing: str) -> np.nd
     """
     import hashlib
 
-    from .io.npzcache import cache_dir, read_arrays, write_arrays
+    from .npzcache import cache_dir, read_arrays, write_arrays
 
     stats = []
     for path in paths:

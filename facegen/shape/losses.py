@@ -42,7 +42,6 @@ def contrastive_locality(
     Each term is a mean over vertices and coordinates, like the reconstruction loss.
     """
     n_parts = len(part_slices)
-    b = z.shape[0]
     uniform = torch.rand(z.shape, generator=generator, device=z.device, dtype=z.dtype) * (high - low) + low
     if parts is None:
         total = z.new_zeros(())

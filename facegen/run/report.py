@@ -13,13 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .io.atomic import atomic_write_bytes
+from ..io.atomic import atomic_write_bytes
+from .manifest import read_jsonl
 
 
 def _logs(out: Path) -> tuple[dict[int, dict], dict[int, dict]]:
     """(latest ok row, latest failed row) per item index over every shard log."""
-    from .batch import read_jsonl
-
     ok, failed = {}, {}
     for path in sorted((out / "logs").glob("*.jsonl")) if (out / "logs").is_dir() else []:
         for row in read_jsonl(path):

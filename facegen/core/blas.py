@@ -2,7 +2,7 @@
 
 OpenBLAS splits a product's sums differently with another number of threads, so its last bits
 change; assets written by different workers (or a resumed run) must be the same bytes. Each
-asset runs on one thread (facegen.heads.make_item), and so do the cached builders whose
+asset runs on one thread (facegen.run.heads.make_item), and so do the cached builders whose
 results every asset reuses (the interior model's SVD, the interior maps).
 """
 

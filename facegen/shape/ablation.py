@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .edit import EditOptions, Handle, edit, edit_metrics, edited_parts, resolve_handles
+from .edit import edit
+from .problem import EditOptions, Handle, edit_metrics, edited_parts, resolve_handles
 
 INTERIOR_RINGS = 3
 
@@ -53,7 +54,7 @@ def edit_suite(template) -> list[SuiteEdit]:
     top (6 mm), pull its front forward or, for paired parts, its outer side outward (6 mm).
     Paired parts: handles on the left piece, mirrored. Sizes like the thesis's figures 3.3-3.10
     (delta_in 3.4-6.4 mm)."""
-    from .render import vertex_normals
+    from ..meshops.normals import vertex_normals
 
     normals = vertex_normals(template.verts, template.tris)
     center = template.verts.mean(0)
@@ -88,7 +89,7 @@ class LinearModel:
     basis: np.ndarray  # (K, 3V)
 
     @classmethod
-    def fit(cls, verts: np.ndarray, components: int) -> "LinearModel":
+    def fit(cls, verts: np.ndarray, components: int) -> LinearModel:
         x = np.asarray(verts, np.float64).reshape(len(verts), -1)
         mean = x.mean(0)
         _, _, vt = np.linalg.svd(x - mean, full_matrices=False)

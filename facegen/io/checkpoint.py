@@ -16,8 +16,8 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from ..errors import BadInputError, MissingInputError
-from ..io.atomic import atomic_path
+from ..core.errors import BadInputError, MissingInputError
+from .atomic import atomic_path
 
 WEIGHTS = "weights.safetensors"
 CONFIG = "config.json"

@@ -2,28 +2,12 @@
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
-
-from ..errors import BadInputError, MissingInputError
-from .checkpoint import check_template, load_state_into, read_config, read_weights
+from ..core.errors import BadInputError
+from ..io.checkpoint import check_template, load_state_into, read_config, read_weights
+from ..io.modelstore import resolve_model
 from .partvae import OPTIONAL_BUFFERS, ShapeModelConfig, ShapeVAE, build_model
-from .store import model_dirs
 
 DEFAULT_SHAPE_MODEL = "shape-ict"
-
-
-def resolve_model(name_or_path: str | os.PathLike | None, default: str = DEFAULT_SHAPE_MODEL) -> Path:
-    """A model folder from a path, or a name searched in the model folders (facegen.model.store)."""
-    if name_or_path is not None and (Path(name_or_path) / "config.json").exists():
-        return Path(name_or_path)
-    name = str(name_or_path or default)
-    if name_or_path is not None and (os.sep in name or Path(name).exists()):
-        raise MissingInputError("not a model folder (no config.json)", path=name)
-    for folder in model_dirs():
-        if (folder / name / "config.json").exists():
-            return folder / name
-    raise MissingInputError(f"model '{name}' not found in {', '.join(str(d) for d in model_dirs())}")
 
 
 def model_template(name_or_path=None, src=None):
@@ -31,7 +15,7 @@ def model_template(name_or_path=None, src=None):
     the ICT template (from ``src``). A studio model's folder carries ``template/``."""
     from ..template import load_template
 
-    folder = resolve_model(name_or_path)
+    folder = resolve_model(name_or_path, DEFAULT_SHAPE_MODEL)
     info = read_config(folder).get("template", {})
     files = info.get("files")
     if not files:
@@ -52,7 +36,7 @@ def load_shape_model(name_or_path=None, template=None, *, src=None) -> ShapeVAE:
 
     from ..template import load_template
 
-    folder = resolve_model(name_or_path)
+    folder = resolve_model(name_or_path, DEFAULT_SHAPE_MODEL)
     config = read_config(folder)
     if config.get("kind") != "shape":
         raise BadInputError(f"is a '{config.get('kind')}' model, not a shape model", path=folder / "config.json", key="kind")
@@ -72,5 +56,5 @@ def load_shape_model(name_or_path=None, template=None, *, src=None) -> ShapeVAE:
     return model
 
 
-__all__ = ["ShapeModelConfig", "ShapeVAE", "build_model", "load_shape_model", "model_template", "resolve_model",
+__all__ = ["ShapeModelConfig", "ShapeVAE", "build_model", "load_shape_model", "model_template",
            "DEFAULT_SHAPE_MODEL"]

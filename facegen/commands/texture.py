@@ -1,12 +1,12 @@
 """Click commands for textures, attached to the facegen CLI by :func:`register`.
 
-    from facegen.cli import main
-    from facegen.texture.commands import register
+    from facegen.commands.main import main
+    from facegen.commands.texture import register
     register(main)
 
 adds ``data albedo``, ``data import-albedo``, ``train texture``, ``train upscaler``,
 ``eval texture`` and the ``texture`` group with ``texture sample``. Errors follow the CLI's
-rules (facegen.errors): one line naming the file and key, exit 2 bad input, 3 missing, 4 write.
+rules (facegen.core.errors): one line naming the file and key, exit 2 bad input, 3 missing, 4 write.
 """
 
 from __future__ import annotations
@@ -15,20 +15,7 @@ import json
 
 import click
 
-SRC_HELP = "ICT-FaceKit folder (default: $FACEGEN_ICT_DIR, then ../shared/ICT-FaceKit)."
-
-
-def _errors():
-    from ..cli import _user_errors
-
-    return _user_errors
-
-
-def _write_json(path, body) -> None:
-    from ..io.atomic import atomic_write_bytes
-
-    atomic_write_bytes(path, (json.dumps(body, indent=2) + "\n").encode())
-    click.echo(f"wrote {path}")
+from .common import SRC_HELP, user_errors, write_json
 
 
 def _train_size(value: int) -> int | None:
@@ -37,7 +24,6 @@ def _train_size(value: int) -> int | None:
 
 def register(root: click.Group) -> None:
     """Add the texture commands to the root group (which must have ``data``, ``train`` and ``eval``)."""
-    user_errors = _errors()
     for name in ("data", "train", "eval"):
         if name not in root.commands:
             raise RuntimeError(f"facegen CLI has no '{name}' group to extend")
@@ -68,7 +54,7 @@ def register(root: click.Group) -> None:
           facegen data albedo --count 8 --size 256 --train-size 64 --out data/albedo-small
         """
         from ..template import load_template
-        from .albedo import AlbedoOptions, albedo_picture, write_albedo_set
+        from ..texture.albedo import AlbedoOptions, albedo_picture, write_albedo_set
 
         template = load_template(src)
         options = AlbedoOptions(detail=not no_detail)
@@ -104,7 +90,7 @@ def register(root: click.Group) -> None:
           facegen data import-albedo scans/albedo --size 2048 --out data/studio-albedo
         """
         from ..template import load_template
-        from .albedo import import_albedo
+        from ..texture.albedo import import_albedo
 
         template = load_template(src)
         ds = import_albedo(folder, out, template, tile_px=size, overwrite=overwrite, train_px=_train_size(train_size))
@@ -151,8 +137,8 @@ def register(root: click.Group) -> None:
           facegen train texture --data data/albedo --out models/texture-gan --minutes 85
           facegen train texture --data data/albedo --out models/texture-gan --resume --minutes 30
         """
-        from .gan import GanConfig
-        from .train_gan import GanTrainConfig, train_texture_gan
+        from ..texture.gan import GanConfig
+        from ..texture.train_gan import GanTrainConfig, train_texture_gan
 
         arch = GanConfig(height=height, width=2 * height, z_dim=latent, w_dim=latent, mapping_layers=mapping_layers,
                          channel_base=channel_base, channel_max=channel_max, mean_base=mean_base)
@@ -200,8 +186,8 @@ def register(root: click.Group) -> None:
           facegen train upscaler --data data/albedo --out models/texture-upscaler --minutes 85
           facegen train upscaler --data data/albedo --out runs/up4 --scale 4 --steps 2000
         """
-        from .train_upscaler import UpscalerTrainConfig, train_upscaler
-        from .upscaler import UpscalerConfig
+        from ..texture.train_upscaler import UpscalerTrainConfig, train_upscaler
+        from ..texture.upscaler import UpscalerConfig
 
         arch = UpscalerConfig(scale=int(scale), features=features, blocks=blocks)
         cfg = UpscalerTrainConfig(batch_size=batch_size, crop=crop, lr=lr, steps=steps, max_minutes=minutes,
@@ -241,11 +227,12 @@ def register(root: click.Group) -> None:
         """
         import numpy as np
 
-        from ..errors import BadInputError, MissingInputError
+        from ..core.errors import BadInputError, MissingInputError
+        from ..io.modelstore import resolve_model
         from ..template import load_template
-        from .albedo import from_srgb8, load_albedo_set
-        from .evaluate import seam_report, texture_report, upscaled_samples
-        from .sample import DEFAULT_UPSCALER, load_texture_gan, load_upscaler, resolve_model, sample_albedo
+        from ..texture.albedo import from_srgb8, load_albedo_set
+        from ..texture.evaluate import seam_report, texture_report, upscaled_samples
+        from ..texture.sample import DEFAULT_UPSCALER, load_texture_gan, load_upscaler, sample_albedo
 
         template = load_template(src)
         G = load_texture_gan(model_name)
@@ -294,12 +281,12 @@ def register(root: click.Group) -> None:
                        f"(gain {u['psnr_gain_db']:.2f}, want >= 1); HF energy ratio {u['hf_ratio_model']:.2f} "
                        f"(bicubic {u['hf_ratio_bicubic']:.2f}, want 0.8..1.2)")
         if json_out:
-            _write_json(json_out, {"model": str(G.source), "upscaler": str(getattr(up, "source", "")) or None,
+            write_json(json_out, {"model": str(G.source), "upscaler": str(getattr(up, "source", "")) or None,
                                    "data": str(data), "heldout": str(heldout), **r})
         if picture:
             from ..io.images import write_image
-            from .albedo import to_srgb8
-            from .runs import image_grid
+            from ..texture.albedo import to_srgb8
+            from ..texture.runs import image_grid
 
             k = min(4, len(train), len(gen))
             write_image(picture, image_grid(np.concatenate([to_srgb8(train[:k]), to_srgb8(gen[:k])]), k, gap=4))
@@ -334,13 +321,13 @@ def register(root: click.Group) -> None:
           facegen texture sample --count 100 --seed 3 --out out/albedo --exr --psi 0.8
           facegen texture sample --count 4 --out out/low --no-upscaler --model runs/texture-gan
         """
-        from .sample import load_texture_gan, load_upscaler, write_texture_samples
+        from ..texture.sample import load_texture_gan, load_upscaler, write_texture_samples
 
         G = load_texture_gan(model_name)
         up = None if no_upscaler else load_upscaler(upscaler_name)
         template = None
         if not no_seam_blend:
-            from ..errors import BadInputError
+            from ..core.errors import BadInputError
             from ..template import load_template
 
             template = load_template(src)

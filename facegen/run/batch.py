@@ -4,11 +4,11 @@ Output folder:
 
     run.json                      the recipe's models and template (written first)
     recipe.yaml                   the recipe as run
-    <id>/                         one folder per asset (facegen.heads.make_item)
+    <id>/                         one folder per asset (facegen.run.heads.make_item)
     manifest/shard-K-of-N.jsonl   one line per finished item, appended after its folder is in place
     logs/shard-K-of-N.jsonl       per item: status, timings, the error of a failed one
     manifest.jsonl                all shards' lines merged, by item (rewritten at the end of a run)
-    report.json, report.html      the run report (facegen.run_report)
+    report.json, report.html      the run report (facegen.run.report)
 
 An item is computed in ``.staging/`` and renamed into place, and its manifest line is written
 only after that, so a run killed at any moment leaves whole assets and a manifest that lists
@@ -18,20 +18,16 @@ recipe hash, the model hashes) and redoes the rest.
 
 from __future__ import annotations
 
-import errno
-import hashlib
 import json
-import os
 import shutil
-import tempfile
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import BadInputError, FacegenError, WriteError
-from .io.atomic import move_into_place
+from ..core.errors import BadInputError
+from .manifest import append_line, manifest_entries, merge_manifests, verifies
 from .recipe import Recipe, item_id, item_spec, spec_hash
+from .worker import init_worker, run_item, use_models
 
 RUN_FORMAT = "facegen-run"
 
@@ -55,148 +51,14 @@ def shard_items(count: int, shard: tuple[int, int]) -> list[int]:
     return list(range(k - 1, count, n))
 
 
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _shard_name(shard) -> str:
     return f"shard-{shard[0]}-of-{shard[1]}.jsonl"
 
 
 # --- manifests ----------------------------------------------------------------------------------
 
-def read_jsonl(path: Path) -> list[dict]:
-    """Lines of a JSON-lines file; a torn last line (a kill mid-write) is ignored."""
-    rows = []
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        return rows
-    for line in text.splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return rows
-
-
-def manifest_entries(out: Path) -> dict[int, dict]:
-    """The latest manifest line per item index, over every shard's manifest and the merged one."""
-    entries: dict[int, dict] = {}
-    files = sorted((out / "manifest").glob("*.jsonl")) if (out / "manifest").is_dir() else []
-    for path in [out / "manifest.jsonl", *files]:
-        for row in read_jsonl(path):
-            if isinstance(row.get("index"), int):
-                entries[row["index"]] = row
-    return entries
-
-
-def verifies(out: Path, entry: dict, spec: str, models: dict) -> bool:
-    """Does the asset on disk still match its manifest line, the recipe item and the models?"""
-    if entry.get("recipe") != spec or entry.get("models") != models:
-        return False
-    folder = out / entry.get("id", "")
-    for name, digest in entry.get("files", {}).items():
-        p = folder / name
-        if not p.is_file() or sha256_file(p) != digest:
-            return False
-    return bool(entry.get("files"))
-
-
-def append_line(path: Path, row: dict) -> None:
-    """Append one JSON line durably; a torn tail from an earlier kill is cut off first."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    line = (json.dumps(row, sort_keys=True) + "\n").encode()
-    with open(path, "ab+") as f:
-        size = f.seek(0, os.SEEK_END)
-        if size:
-            f.seek(size - 1)
-            if f.read(1) != b"\n":
-                f.seek(0)
-                data = f.read()
-                f.truncate(data.rfind(b"\n") + 1)
-        f.seek(0, os.SEEK_END)
-        f.write(line)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def merge_manifests(out: Path, count: int | None = None) -> list[dict]:
-    """Write ``manifest.jsonl``: one line per item, by index (only items that still exist)."""
-    from .io.atomic import atomic_write_bytes
-
-    entries = manifest_entries(out)
-    rows = [entries[i] for i in sorted(entries) if (count is None or i < count) and (out / entries[i]["id"]).is_dir()]
-    atomic_write_bytes(out / "manifest.jsonl", "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows).encode())
-    return rows
-
 
 # --- one item, in whichever process -------------------------------------------------------------
-
-_WORKER: dict = {}
-
-
-def _worker_models(recipe: Recipe, src, model_name):
-    if "models" not in _WORKER:
-        from .heads import load_models
-
-        _WORKER["models"] = load_models(recipe, src, model_name)
-        _WORKER["named"] = {}
-    return _WORKER["models"], _WORKER["named"]
-
-
-def _init_worker(recipe, src, model_name):
-    import torch
-
-    torch.set_num_threads(1)
-    _worker_models(recipe, src, model_name)
-
-
-def run_item(recipe: Recipe, index: int, out: Path, pictures: bool, src=None, model_name=None) -> dict:
-    """Compute item ``index`` into a staging folder and move it to ``out/<id>``.
-
-    Returns a log row: status "ok" with the manifest line, or "failed" with the error. A full
-    disk is re-raised (it would fail every item).
-    """
-    from .heads import make_item
-
-    models, named = _worker_models(recipe, src, model_name)
-    aid = item_id(recipe, index)
-    start = time.perf_counter()
-    stage_root = out / ".staging"
-    try:
-        stage_root.mkdir(parents=True, exist_ok=True)
-        stage = Path(tempfile.mkdtemp(prefix=f"{aid}.", dir=stage_root))
-    except OSError as e:
-        raise WriteError(f"cannot write here ({e.strerror})", path=stage_root) from None
-    try:
-        result = make_item(models, recipe, index, stage, pictures=pictures, named=named)
-        move_into_place(stage, out / aid, stage_root / f"{aid}.old.{os.getpid()}")
-    except OSError as e:
-        shutil.rmtree(stage, ignore_errors=True)
-        if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
-            raise WriteError(f"cannot write ({e.strerror})", path=out) from None
-        return _failed(index, aid, e, start)
-    except WriteError:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    except Exception as e:  # one bad item must not stop a crowd of thousands
-        shutil.rmtree(stage, ignore_errors=True)
-        return _failed(index, aid, e, start)
-    entry = {"index": index, "id": aid, "recipe": spec_hash(item_spec(recipe, index)), "models": models.hashes,
-             "files": result["files"], "metrics": result["metrics"]}
-    return {"status": "ok", "index": index, "id": aid, "entry": entry, "seconds": result["seconds"],
-            "wall_seconds": time.perf_counter() - start}
-
-
-def _failed(index, aid, e, start) -> dict:
-    message = str(e) if isinstance(e, FacegenError) else f"{type(e).__name__}: {e}"
-    return {"status": "failed", "index": index, "id": aid, "error": message,
-            "traceback": traceback.format_exc(limit=4), "wall_seconds": time.perf_counter() - start}
 
 
 # --- the run ----------------------------------------------------------------------------------
@@ -226,7 +88,7 @@ def read_run(out: Path) -> dict:
 
 def prepare_out(out: Path, recipe: Recipe, run_doc: dict, *, resume: bool, overwrite: bool) -> None:
     """Check the output folder and write run.json and recipe.yaml. Nothing is written on a refusal."""
-    from .io.atomic import atomic_write_bytes
+    from ..io.atomic import atomic_write_bytes
 
     if out.exists() and not out.is_dir():
         raise BadInputError("is a file, expected an output folder", path=out)
@@ -265,12 +127,12 @@ def run_batch(recipe: Recipe, models, *, shard=(1, 1), resume: bool = False, ove
               src=None, model_name=None) -> RunResult:
     """Run the recipe's items of ``shard`` into ``recipe.out``; see the module docstring.
 
-    ``models`` (facegen.heads.Models) are loaded by the caller, so a missing model fails before
+    ``models`` (facegen.run.heads.Models) are loaded by the caller, so a missing model fails before
     anything is written; worker processes load their own copy.
     """
     from tqdm import tqdm
 
-    from .run_report import write_report
+    from .report import write_report
 
     out = Path(recipe.out)
     started = time.perf_counter()
@@ -310,7 +172,7 @@ def run_batch(recipe: Recipe, models, *, shard=(1, 1), resume: bool = False, ove
 
             run_ray(recipe, todo, out, pictures, src, model_name, jobs, record)
         elif jobs <= 1 or len(todo) <= 1:
-            _WORKER["models"], _WORKER["named"] = models, {}
+            use_models(models)
             for i in todo:
                 record(run_item(recipe, i, out, pictures))
         else:
@@ -332,7 +194,7 @@ def _run_pool(recipe, todo, out, pictures, src, model_name, jobs, record) -> Non
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")  # torch and OpenMP do not survive fork
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker,
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=init_worker,
                              initargs=(recipe, src, model_name)) as pool:
         futures = {pool.submit(run_item, recipe, i, out, pictures, src, model_name): i for i in todo}
         try:

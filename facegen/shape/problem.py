@@ -1,28 +1,21 @@
-"""Vertex-drag editing by local latent optimization (thesis section 2.7, eq. 2.7).
+"""The edit problem of thesis section 2.7, eq. 2.7, shared by every solver.
 
 An edit is a set of handles: a vertex (index or landmark name) with a displacement in mm or an
-absolute target, optionally mirrored. Only the sub-latents of the parts the handles lie in are
-optimized, with Adam, on
-
-    l_E = mean_handles ||v'_h - c_h||_2 + w_reg * mean_{other vertices, xyz} |F(z') - F(z)|
-
-where F(z) is the face before the edit. Options give the thesis's ablations: global
-optimization (every sub-latent) and no regularization.
-
-The default solver runs on the frozen fast decoder of facegen.fastedit; ``solver="reference"``
-is the straightforward autograd loop it reproduces.
+absolute target, optionally mirrored. The handles resolve to vertices and targets on the face
+before the edit; only the sub-latents of the parts they lie in are free (``scope="part"``), or
+every sub-latent (``scope="global"``, the thesis's ablation); the result reports delta_in,
+delta_out and the handle residual. The solvers are in facegen.shape.fastedit (the frozen fast
+decoder) and facegen.shape.edit (the plain autograd reference).
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
-import torch
 
-from .errors import BadInputError
+from ..core.errors import BadInputError
 
 REFLECT = np.array([-1.0, 1.0, 1.0])
 
@@ -155,70 +148,3 @@ def edit_result(template, z_new, face0, face, parts, vertices, targets, iteratio
         seconds=seconds,
         losses=losses,
     )
-
-
-def fast_editor(model):
-    """The model's FastEditor (facegen.fastedit), built on first use and kept on the model."""
-    editor = getattr(model, "_fast_editor", None)
-    if editor is None:
-        from .fastedit import FastEditor
-
-        editor = FastEditor(model)
-        model._fast_editor = editor
-    return editor
-
-
-def edit(model, template, z: np.ndarray, handles: list[Handle], options: EditOptions = EditOptions()) -> EditResult:
-    """Apply one edit to the face with latent ``z`` (Z,). See the module docstring.
-
-    solver "adam" (default) and "lm" run on the frozen fast decoder (facegen.fastedit);
-    "reference" is the straightforward autograd loop below, which "adam" reproduces.
-    """
-    if options.solver != "reference":
-        return fast_editor(model).edit(template, z, handles, options)
-    start = time.perf_counter()
-    z0 = torch.as_tensor(np.asarray(z, dtype=np.float32)).reshape(1, -1)
-    with torch.no_grad():
-        face0 = model.decode(z0)[0]
-    vertices, targets = resolve_handles(template, handles, face0.numpy().astype(np.float64))
-    parts = edited_parts(template, vertices)
-    free_t = torch.as_tensor(free_mask(model, template, parts, options.scope))
-    param = z0[:, free_t].clone().requires_grad_(True)
-    fixed = z0.clone()
-    opt = torch.optim.Adam([param], lr=options.lr)
-    hv = torch.as_tensor(vertices)
-    tgt = torch.as_tensor(targets, dtype=torch.float32)
-    others = torch.ones(model.n_verts, dtype=torch.bool)
-    others[hv] = False
-    losses = []
-
-    def assemble(p):
-        full = fixed.clone()
-        full[:, free_t] = p
-        return full
-
-    for _ in range(options.iterations):
-        face = model.decode(assemble(param))[0]
-        loss = (face[hv] - tgt).norm(dim=1).mean()
-        if options.regularize:
-            loss = loss + options.w_reg * (face[others] - face0[others]).abs().mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        losses.append(float(loss.detach()))
-    with torch.no_grad():
-        z_new = assemble(param.detach())
-        face = model.decode(z_new)[0].numpy()
-    return edit_result(template, z_new[0].numpy(), face0.numpy(), face, parts, vertices, targets,
-                       options.iterations, time.perf_counter() - start, losses)
-
-
-def edit_sequence(model, template, z: np.ndarray, edits: list[list[Handle]],
-                  options: EditOptions = EditOptions()) -> list[EditResult]:
-    """Apply edits in turn, each starting from the previous result (section 2.7)."""
-    results = []
-    for handles in edits:
-        result = edit(model, template, z, handles, options)
-        results.append(result)
-        z = result.z
-    return results

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import kit
-from ..errors import MissingInputError
+from ..core.errors import MissingInputError
+from ..io import kit
 from ..io.obj import read_obj_vertices
 
 # ARKit has one browInnerUp and one cheekPuff; the kit splits each into a left and a right half,
@@ -44,7 +44,7 @@ def expression_deltas(src: str | os.PathLike | None = None) -> list[tuple[str, n
     """[(ARKit name, delta (11248, 3) float32 mm)] for the kit's 53 expressions, in the kit's order.
 
     delta = expression shape - the kit's neutral, on the skin vertices 0-11247 (the template's
-    vertices). ``src`` finds the kit as facegen.kit.find_kit does; MissingInputError when the kit
+    vertices). ``src`` finds the kit as facegen.io.kit.find_kit does; MissingInputError when the kit
     or one of its expression files is absent. The arrays are shared and read-only.
     """
     return list(_deltas(kit.find_kit(src)))
@@ -114,7 +114,8 @@ def _rotation(axis, degrees: float) -> np.ndarray:
 
 @functools.lru_cache(maxsize=2)
 def _head_deltas(folder: Path) -> tuple[tuple[str, np.ndarray], ...]:
-    from ..interior.fit import KIT_VERTS, _kabsch, load_interior_model
+    from ..meshops.geometry import kabsch
+    from .fit import KIT_VERTS, load_interior_model
 
     model = load_interior_model(folder)
     names = kit.read_vertex_indices(folder).get("expressions")
@@ -133,7 +134,7 @@ def _head_deltas(folder: Path) -> tuple[tuple[str, np.ndarray], ...]:
             if np.abs(delta[a : b + 1]).max() > 0:
                 x1 = x0 + delta[a : b + 1]
                 c0, c1 = x0.mean(0), x1.mean(0)
-                r = _kabsch((x0 - c0).T @ (x1 - c1))
+                r = kabsch((x0 - c0).T @ (x1 - c1))
                 delta[a : b + 1] = (x0 - c0) @ r.T + c1 - x0
             base = kit_name[:-2] if kit_name.endswith(("_L", "_R")) else kit_name
             side = {"_L": "left", "_R": "right"}.get(kit_name[-2:])

@@ -48,9 +48,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .edit import EditOptions, Handle
-from .errors import FacegenError
-from .io.yamlfile import Located, read_yaml_located
+from ..core.errors import FacegenError
+from ..io.yamlfile import Located, read_yaml_located
+from ..shape.problem import EditOptions, Handle
 
 RECIPE_VERSION = 1
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._ -]*$")
@@ -212,7 +212,7 @@ def _base(node: Located, template) -> BaseFace:
         return BaseFace("obj", path=p.path(), verts=verts)
     node.mapping(required=("dataset", "index"))
     p = node.child("dataset")
-    from .data import load_dataset
+    from ..data import load_dataset
 
     try:
         ds = load_dataset(p.path())
@@ -228,7 +228,7 @@ def _base(node: Located, template) -> BaseFace:
 
 
 def _read_base_obj(p: Located, template) -> np.ndarray:
-    from .io.obj import read_obj
+    from ..io.obj import read_obj
 
     try:
         mesh = read_obj(p.path())

@@ -1,6 +1,6 @@
 """The optional Ray backend (`pip install facegen[ray]`, `--backend ray`).
 
-The same per-item function as local runs (facegen.batch.run_item) as Ray tasks; every worker
+The same per-item function as local runs (facegen.run.worker.run_item) as Ray tasks; every worker
 loads the models once. The output folder must be on a file system all nodes share. Without a
 running cluster (``RAY_ADDRESS`` unset) Ray starts a local one with ``jobs`` CPUs.
 """
@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import os
 
-from .errors import MissingInputError
+from ..core.errors import MissingInputError
+from .worker import run_item
 
 
 def run_ray(recipe, todo, out, pictures, src, model_name, jobs, record) -> None:
@@ -17,8 +18,6 @@ def run_ray(recipe, todo, out, pictures, src, model_name, jobs, record) -> None:
         import ray
     except ImportError:
         raise MissingInputError("the Ray backend needs Ray: pip install 'facegen[ray]'", key="--backend") from None
-    from .batch import run_item
-
     started = not ray.is_initialized()
     if started:
         if os.environ.get("RAY_ADDRESS"):
@@ -41,8 +40,6 @@ def _ray_item(recipe, index, out, pictures, src, model_name):
     from pathlib import Path
 
     import torch
-
-    from .batch import run_item
 
     torch.set_num_threads(1)
     return run_item(recipe, index, Path(out), pictures, src, model_name)

@@ -1,6 +1,6 @@
 """Fast vertex-drag editing (thesis eq. 2.7) on a frozen decoder.
 
-``facegen.edit.edit`` is the exact, straightforward reference: PyTorch autograd through the
+``facegen.shape.edit.edit`` is the exact, straightforward reference: PyTorch autograd through the
 whole ``MeshDecoder`` for every Adam step. Here the decoder's weights are frozen and only a few
 latent dimensions move, which allows (see ``../shared/PERF.md``):
 
@@ -38,8 +38,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from .edit import EditOptions, EditResult, edit_result, edited_parts, free_mask, resolve_handles
-from .errors import BadInputError
+from ..core.errors import BadInputError
+from .problem import EditOptions, EditResult, edit_result, edited_parts, free_mask, resolve_handles
 
 SOLVERS = ("adam", "lm")
 
@@ -89,7 +89,7 @@ class _PrimalBuffers:
     products take and write such strided blocks directly (BLAS / MKL leading dimensions).
     """
 
-    def __init__(self, dec: "FrozenDecoder"):
+    def __init__(self, dec: FrozenDecoder):
         n_c, c0 = dec.coarse
         self.a0 = torch.empty(n_c * c0)  # FC pre-activation, then (in place) its ELU
         self.pre, self.mix, self.c, self.y, self.stack, self.t, self.up_t, self.dtmp = ([] for _ in range(8))
@@ -118,7 +118,7 @@ class _TangentBuffers:
     strided elementwise passes cost more than the sparse products).
     """
 
-    def __init__(self, dec: "FrozenDecoder", batch: int):
+    def __init__(self, dec: FrozenDecoder, batch: int):
         n_c, c0 = dec.coarse
         self.batch = batch
         self.x0 = torch.empty(n_c, batch, c0)
@@ -373,7 +373,7 @@ class FastEditor:
         ``model.decode`` differs by float round-off, whose signs the L1 gradient then sees in
         the first step). ``solver="adam"``: the
         thesis's ``iterations`` Adam steps at ``lr`` (torch.optim.Adam's defaults otherwise),
-        as ``facegen.edit.edit``. ``solver="lm"``: at most ``lm_iterations`` Levenberg-Marquardt
+        as ``facegen.shape.edit.edit``. ``solver="lm"``: at most ``lm_iterations`` Levenberg-Marquardt
         steps on eq. 2.7 smoothed with ``eps`` mm (see the module docstring).
 
         Returns (z (Z,) float32, losses, timing {forward_s, backward_s, step_s}). losses: the
@@ -515,9 +515,9 @@ class FastEditor:
                     break
         return p, losses, {"forward_s": t_fwd, "backward_s": 0.0, "step_s": t_step}
 
-    # ---- the whole edit, like facegen.edit.edit ------------------------------------------
+    # ---- the whole edit, like facegen.shape.edit.edit ------------------------------------------
     def edit(self, template, z: np.ndarray, handles, options: EditOptions = EditOptions(), **solver_args) -> EditResult:
-        """``facegen.edit.edit`` with the fast solver (options.solver "adam" or "lm")."""
+        """``facegen.shape.edit.edit`` with the fast solver (options.solver "adam" or "lm")."""
         start = time.perf_counter()
         z0 = np.asarray(z, dtype=np.float32).reshape(-1)
         with torch.no_grad():

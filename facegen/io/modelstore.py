@@ -12,6 +12,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..core.errors import BadInputError, MissingInputError
+from .checkpoint import read_config, read_weights
+
 SHIPPED = Path(__file__).resolve().parents[2] / "models"
 
 
@@ -58,3 +61,26 @@ def installed_models() -> list[InstalledModel]:
                 metrics=meta.get("metrics", {}) if isinstance(meta.get("metrics"), dict) else {},
             )
     return list(found.values())
+
+
+def resolve_model(name_or_path: str | os.PathLike | None, default: str) -> Path:
+    """A model folder from a path, or a name (``default`` when None) searched in the model folders."""
+    if name_or_path is not None and (Path(name_or_path) / "config.json").exists():
+        return Path(name_or_path)
+    name = str(name_or_path or default)
+    if name_or_path is not None and (os.sep in name or Path(name).exists()):
+        raise MissingInputError("not a model folder (no config.json)", path=name)
+    for folder in model_dirs():
+        if (folder / name / "config.json").exists():
+            return folder / name
+    raise MissingInputError(f"model '{name}' not found in {', '.join(str(d) for d in model_dirs())}")
+
+
+def read_model(folder: str | os.PathLike, kind: str) -> tuple[Path, dict, dict]:
+    """A model folder's config and tensors, refusing one of another ``kind`` (nothing unpickled)."""
+    folder = Path(folder)
+    config = read_config(folder)
+    if config.get("kind") != kind:
+        raise BadInputError(f"is a '{config.get('kind')}' model, expected '{kind}'", path=folder / "config.json",
+                            key="kind")
+    return folder, config, read_weights(folder)

@@ -15,7 +15,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +24,11 @@ import torch.distributed as dist
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
-from .errors import BadInputError
-from .io.atomic import atomic_path
-from .model.checkpoint import save_checkpoint
-from .model.losses import contrastive_locality, kl_divergence, reconstruction_l1
-from .model.partvae import ShapeModelConfig, ShapeVAE, build_model
+from ..core.errors import BadInputError
+from ..io.atomic import atomic_path
+from ..io.checkpoint import save_checkpoint
+from .losses import contrastive_locality, kl_divergence, reconstruction_l1
+from .partvae import ShapeModelConfig, ShapeVAE, build_model
 
 CONTRASTIVE_MODES = ("sampled", "all", "none")
 AUGMENT_MODES = ("none", "rotate")
@@ -223,7 +223,7 @@ def train_shape(
 
     stop_after_epochs: end this call after that many epochs (the run stays resumable).
     """
-    from .data import load_dataset
+    from ..data import load_dataset
 
     rank, world = init_distributed()
     threads = config.threads or os.cpu_count() or 1
@@ -260,8 +260,8 @@ def train_shape(
         if saved_recipe != json.loads(json.dumps(recipe)):
             raise BadInputError("the run in this folder used another recipe; start a new folder or drop --resume",
                                 path=out / "train_state.json", key="recipe")
-        from .model.checkpoint import load_state_into, read_weights
-        from .model.partvae import OPTIONAL_BUFFERS
+        from ..io.checkpoint import load_state_into, read_weights
+        from .partvae import OPTIONAL_BUFFERS
 
         load_state_into(model, read_weights(out), out, optional=OPTIONAL_BUFFERS)
         if rank == 0:  # epochs logged after the last checkpoint are run again: drop their lines

@@ -6,29 +6,12 @@ file), 4 output could not be written. Errors print one line naming the file and 
 
 from __future__ import annotations
 
-import functools
 import json
 import sys
 
 import click
 
-from .errors import FacegenError
-
-SRC_HELP = "ICT-FaceKit folder (default: $FACEGEN_ICT_DIR, then ../shared/ICT-FaceKit)."
-
-
-def _user_errors(fn):
-    """Turn FacegenError into one clear line on stderr and its documented exit code."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except FacegenError as e:
-            click.echo(f"facegen: error: {e}", err=True)
-            sys.exit(e.exit_code)
-
-    return wrapper
+from .common import SRC_HELP, user_errors, write_json
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -48,7 +31,7 @@ def main():
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON.")
 @click.option("--picture", type=click.Path(dir_okay=False), help="Also write the part picture (PNG) here.")
-@_user_errors
+@user_errors
 def info(src, as_json, picture):
     """Show the face template (vertices and polygons per part, landmarks, hash) and installed models.
 
@@ -58,8 +41,8 @@ def info(src, as_json, picture):
       facegen info --json > template.json
       facegen info --picture docs/parts.png
     """
-    from .model.store import installed_models
-    from .template import load_template, summary
+    from ..io.modelstore import installed_models
+    from ..template import load_template, summary
 
     template = load_template(src)
     s = summary(template)
@@ -70,8 +53,8 @@ def info(src, as_json, picture):
         for m in models
     ]
     if picture:
-        from .io.images import write_image
-        from .template.picture import parts_picture
+        from ..io.images import write_image
+        from ..template.picture import parts_picture
 
         write_image(picture, parts_picture(template))
     if as_json:
@@ -82,7 +65,7 @@ def info(src, as_json, picture):
                f"({s['quads']} quads, {s['triangles']} triangles; {s['triangulated']} after triangulation)")
     click.echo(f"units      mm, {s['axes']}; UDIM tiles {', '.join(map(str, s['uv_tiles']))}")
     lo, hi = s["bounds_mm"]
-    click.echo("bounds     " + "  ".join(f"{a} [{l}, {h}]" for a, l, h in zip("xyz", lo, hi)))
+    click.echo("bounds     " + "  ".join(f"{a} [{low}, {high}]" for a, low, high in zip("xyz", lo, hi)))
     click.echo(f"symmetry   {'mirror map in x = 0, ' + str(s['midplane_vertices']) + ' vertices on the mid-plane' if s['symmetric'] else 'none (asymmetric template)'}")
     click.echo("parts      (in latent order)")
     for p in s["parts"]:
@@ -113,7 +96,7 @@ def data():
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Dataset seed S.")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Dataset folder to create.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset at --out.")
-@_user_errors
+@user_errors
 def data_ict(src, count, seed, out, overwrite):
     """Sample N identities from the kit's 100 identity modes, w_i ~ N(0, 1).
 
@@ -124,7 +107,7 @@ def data_ict(src, count, seed, out, overwrite):
       facegen data ict --count 1000 --seed 0 --out data/ict1000
       FACEGEN_ICT_DIR=/path/to/ICT-FaceKit facegen data ict --count 64 --out data/small
     """
-    from .data import sample_ict
+    from ..data import sample_ict
 
     ds = sample_ict(src, count, seed, out, overwrite=overwrite)
     click.echo(f"wrote {len(ds)} faces of {ds.meta['vertex_count']} vertices to {out} (template {ds.template_hash})")
@@ -141,7 +124,7 @@ def data_ict(src, count, seed, out, overwrite):
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Dataset folder to create.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset at --out.")
-@_user_errors
+@user_errors
 def data_import(folder, template_mesh, parts, landmarks, units, src, out, overwrite):
     """Import a studio's registered scans (every .obj / .ply in FOLDER, one topology).
 
@@ -153,7 +136,7 @@ def data_import(folder, template_mesh, parts, landmarks, units, src, out, overwr
       facegen data import scans/ --out data/studio
       facegen data import scans/ --template head.obj --parts head_parts.yaml --units cm --out data/studio
     """
-    from .data import import_scans
+    from ..data import import_scans
 
     if template_mesh and not parts:
         raise click.UsageError("--template needs --parts (which vertices make up each part)")
@@ -196,7 +179,7 @@ def train():
 @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
-@_user_errors
+@user_errors
 def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, augment, seed,
                     threads, checkpoint_minutes, resume, src):
     """Train the part-based graph VAE (or the CoMA-style baseline) on a dataset.
@@ -210,7 +193,7 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con,
       facegen train shape --data data/ict1000 --out runs/coma --kind global
       torchrun --nproc-per-node 2 -m facegen train shape --data data/ict1000 --out runs/ddp
     """
-    from .train import TrainConfig, train_shape
+    from ..shape.train import TrainConfig, train_shape
 
     if contrastive is None:
         contrastive = "sampled" if kind == "part" else "none"
@@ -230,7 +213,7 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con,
               help="Standardize the latent and fit the sampling prior to the training faces (docs/shape-model.md).")
 @click.option("--data", type=click.Path(), help="Dataset for the prior (default: the one the run recorded).")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
-@_user_errors
+@user_errors
 def train_export(run, out, half, prior, data, src):
     """Copy a finished training run to a model folder for shipping (no optimizer state).
 
@@ -239,7 +222,7 @@ def train_export(run, out, half, prior, data, src):
       facegen train export runs/shape-ict models/shape-ict
       facegen train export runs/coma models/shape-ict-coma --full
     """
-    from .model.checkpoint import export_model, read_config
+    from ..io.checkpoint import export_model, read_config
 
     if not prior:
         export_model(run, out, half=half)
@@ -248,10 +231,10 @@ def train_export(run, out, half, prior, data, src):
     import numpy as np
     import torch
 
-    from .data import load_dataset
-    from .errors import BadInputError
-    from .model import load_shape_model
-    from .model.partvae import fit_prior
+    from ..core.errors import BadInputError
+    from ..data import load_dataset
+    from ..shape.load import load_shape_model
+    from ..shape.partvae import fit_prior
 
     config = read_config(run)
     data = data or config.get("data", {}).get("path")
@@ -293,9 +276,9 @@ def batch_options(fn):
 
 
 def _run_recipe(recipe, *, model_name, shard, resume, overwrite, jobs, backend, no_pictures, src, picture=None):
-    from .batch import parse_shard, run_batch
-    from .errors import EXIT_ITEMS_FAILED
-    from .heads import load_models
+    from ..core.errors import EXIT_ITEMS_FAILED
+    from ..run.batch import parse_shard, run_batch
+    from ..run.heads import load_models
 
     shard = parse_shard(shard)
     models = load_models(recipe, src, model_name)
@@ -320,8 +303,8 @@ def _run_recipe(recipe, *, model_name, shard, resume, overwrite, jobs, backend, 
 
 
 def _contact_sheet(out, report, picture) -> None:
-    from .io.images import read_image, write_image
-    from .render import draw_text, grid
+    from ..io.images import read_image, write_image
+    from ..render import draw_text, grid
 
     tiles = []
     for it in report["items"][:12]:
@@ -348,7 +331,7 @@ def _contact_sheet(out, report, picture) -> None:
 @click.option("--no-interior", is_flag=True, help="Without a recipe: the skin alone (no eyes, teeth, mouth interior).")
 @click.option("--picture", type=click.Path(dir_okay=False), help="Also write a contact sheet of the first heads (PNG).")
 @batch_options
-@_user_errors
+@user_errors
 def sample(recipe, count, seed, temperature, no_textures, texture_source, resolution, formats, expressions, no_interior,
            picture, out,
            model_name, shard, resume, overwrite, jobs, backend, no_pictures, src):
@@ -364,11 +347,11 @@ def sample(recipe, count, seed, temperature, no_textures, texture_source, resolu
       facegen sample --count 1000 --seed 7 --out out/crowd --shard 2/3 --resume
       facegen sample recipes/crowd.yaml --jobs 2
     """
-    from .recipe import FORMATS, Textures, implicit_recipe, parse_recipe, recipe_model
+    from ..run.recipe import FORMATS, Textures, implicit_recipe, parse_recipe, recipe_model
 
     if recipe is not None:
         name = model_name or recipe_model(recipe)
-        from .model import model_template
+        from ..shape.load import model_template
 
         parsed = parse_recipe(recipe, model_template(name, src), out=out, seed=seed, count=count)
     else:
@@ -388,7 +371,7 @@ def sample(recipe, count, seed, temperature, no_textures, texture_source, resolu
 @main.command("edit")
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @batch_options
-@_user_errors
+@user_errors
 def edit_cmd(recipe, out, model_name, shard, resume, overwrite, jobs, backend, no_pictures, src):
     """Run a recipe's edits: drag vertices, optimize only their parts' sub-latents.
 
@@ -402,8 +385,8 @@ def edit_cmd(recipe, out, model_name, shard, resume, overwrite, jobs, backend, n
       facegen edit recipes/nose-and-lips.yaml
       facegen edit recipes/nose-and-lips.yaml --out out/edits --overwrite
     """
-    from .model import model_template
-    from .recipe import parse_recipe, recipe_model
+    from ..run.recipe import parse_recipe, recipe_model
+    from ..shape.load import model_template
 
     name = model_name or recipe_model(recipe)
     parsed = parse_recipe(recipe, model_template(name, src), out=out)
@@ -415,7 +398,7 @@ def edit_cmd(recipe, out, model_name, shard, resume, overwrite, jobs, backend, n
 @click.argument("recipe", type=click.Path(dir_okay=False))
 @click.option("--model", "model_name", help="Shape model whose template the recipe is checked against.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
-@_user_errors
+@user_errors
 def validate(recipe, model_name, src):
     """Check a recipe without generating: schema, parts, landmarks, base meshes, models.
 
@@ -427,16 +410,17 @@ def validate(recipe, model_name, src):
       facegen validate recipes/crowd.yaml
       facegen validate studio/recipe.yaml --model models/studio-shape
     """
-    from .heads import check_resolution, Models
-    from .model import model_template, resolve_model
-    from .recipe import parse_recipe, recipe_model
+    from ..io.modelstore import resolve_model
+    from ..run.heads import Models, check_resolution
+    from ..run.recipe import parse_recipe, recipe_model
+    from ..shape.load import DEFAULT_SHAPE_MODEL, model_template
 
     name = model_name or recipe_model(recipe)
     template = model_template(name, src)
     parsed = parse_recipe(recipe, template)
-    resolve_model(name)
+    resolve_model(name, DEFAULT_SHAPE_MODEL)
     if parsed.textures.enabled and parsed.textures.source == "gan":
-        from .texture.sample import DEFAULT_GAN, DEFAULT_UPSCALER, load_texture_gan, load_upscaler
+        from ..texture.sample import DEFAULT_GAN, DEFAULT_UPSCALER, load_texture_gan, load_upscaler
 
         gan = load_texture_gan(parsed.textures.model or DEFAULT_GAN)
         up = None if parsed.textures.upscaler == "none" else load_upscaler(parsed.textures.upscaler or DEFAULT_UPSCALER)
@@ -449,7 +433,7 @@ def validate(recipe, model_name, src):
 
 @main.command()
 @click.argument("out", type=click.Path(file_okay=False, exists=True))
-@_user_errors
+@user_errors
 def report(out):
     """Merge the shards' manifests of a run folder and rebuild report.json / report.html.
 
@@ -462,9 +446,10 @@ def report(out):
     """
     from pathlib import Path
 
-    from .batch import read_run, merge_manifests
-    from .errors import EXIT_ITEMS_FAILED
-    from .run_report import write_report
+    from ..core.errors import EXIT_ITEMS_FAILED
+    from ..run.batch import read_run
+    from ..run.manifest import merge_manifests
+    from ..run.report import write_report
 
     out = Path(out)
     run = read_run(out)
@@ -485,7 +470,7 @@ def eval_group():
 @click.option("--data", type=click.Path(), required=True, help="Dataset folder.")
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the figures here as JSON.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
-@_user_errors
+@user_errors
 def eval_recon(model_name, data, json_out, src):
     """Mean per-vertex reconstruction error (mm) on the training and validation splits, per part.
 
@@ -494,9 +479,9 @@ def eval_recon(model_name, data, json_out, src):
       facegen eval recon --data data/ict1000
       facegen eval recon --model runs/coma --data data/ict1000 --json coma_recon.json
     """
-    from .data import load_dataset
-    from .evaluate import recon_report
-    from .model import load_shape_model
+    from ..data import load_dataset
+    from ..shape.evaluate import recon_report
+    from ..shape.load import load_shape_model
 
     dataset = load_dataset(data)
     template = dataset.template(src)
@@ -508,7 +493,7 @@ def eval_recon(model_name, data, json_out, src):
         click.echo(f"{split:<8}{r['count']:>6}{r['mean_mm']:>10.3f}  "
                    + "  ".join(f"{r['parts'][n]:>10.3f}" for n in template.parts.names))
     if json_out:
-        _write_json(json_out, {"model": str(model.source), "data": str(data), **report})
+        write_json(json_out, {"model": str(model.source), "data": str(data), **report})
 
 
 @eval_group.command("samples")
@@ -518,7 +503,7 @@ def eval_recon(model_name, data, json_out, src):
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the figures here as JSON.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
-@_user_errors
+@user_errors
 def eval_samples(model_name, data, count, seed, json_out, src):
     """Realism (nearest-training-face distance) and diversity (pairwise distance) of random faces.
 
@@ -527,9 +512,9 @@ def eval_samples(model_name, data, count, seed, json_out, src):
       facegen eval samples --data data/ict1000
       facegen eval samples --data data/ict1000 --count 200 --json samples.json
     """
-    from .data import load_dataset
-    from .evaluate import sample_report
-    from .model import load_shape_model
+    from ..data import load_dataset
+    from ..shape.evaluate import sample_report
+    from ..shape.load import load_shape_model
 
     dataset = load_dataset(data)
     template = dataset.template(src)
@@ -540,7 +525,7 @@ def eval_samples(model_name, data, count, seed, json_out, src):
     click.echo(f"mean pairwise distance: samples {r['sample_pairwise_mean_mm']:.3f} mm, "
                f"dataset {r['data_pairwise_mean_mm']:.3f} mm (ratio {r['diversity_ratio']:.2f}, want >= 0.8)")
     if json_out:
-        _write_json(json_out, {"model": str(model.source), "data": str(data), **r})
+        write_json(json_out, {"model": str(model.source), "data": str(data), **r})
 
 
 @eval_group.command("ablation")
@@ -552,7 +537,7 @@ def eval_samples(model_name, data, count, seed, json_out, src):
 @click.option("--faces", type=click.IntRange(min=1), default=4, show_default=True, help="Base faces (validation items).")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for ablation.md / .csv / .json.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
-@_user_errors
+@user_errors
 def eval_ablation(model_name, nocon_name, coma_name, data, faces, out, src):
     """Table 3.1 of the thesis: a fixed suite of edits (3 per part) on several base faces by each
     method: (a) full, (b) no regularization, (c) global optimization, (d) no contrastive loss,
@@ -568,11 +553,11 @@ def eval_ablation(model_name, nocon_name, coma_name, data, faces, out, src):
 
     import numpy as np
 
-    from .ablation import run_ablation, table_csv, table_markdown
-    from .data import load_dataset
-    from .errors import BadInputError
-    from .io.atomic import atomic_write_bytes
-    from .model import load_shape_model
+    from ..core.errors import BadInputError
+    from ..data import load_dataset
+    from ..io.atomic import atomic_write_bytes
+    from ..shape.ablation import run_ablation, table_csv, table_markdown
+    from ..shape.load import load_shape_model
 
     dataset = load_dataset(data)
     template = dataset.template(src)
@@ -595,17 +580,10 @@ def eval_ablation(model_name, nocon_name, coma_name, data, faces, out, src):
     click.echo(f"wrote {out}/ablation.md, .csv, .json")
 
 
-def _write_json(path, body) -> None:
-    from .io.atomic import atomic_write_bytes
-
-    atomic_write_bytes(path, (json.dumps(body, indent=2) + "\n").encode())
-    click.echo(f"wrote {path}")
-
-
 def _register_texture_commands() -> None:
     # The texture commands (data albedo, train texture/upscaler, eval texture, texture sample)
-    # live beside their library in facegen.texture.commands.
-    from .texture.commands import register
+    # live beside their library in facegen.commands.texture.
+    from .texture import register
 
     register(main)
 

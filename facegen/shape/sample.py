@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .errors import BadInputError
+from ..core.errors import BadInputError
 
 DECODE_CHUNK = 16  # measured here: 170-216 faces/s at 16, 116-182 at 64 (larger batches fall out of cache)
 

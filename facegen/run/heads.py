@@ -9,7 +9,6 @@ torch build: a different CPU may round differently).
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import time
 from dataclasses import dataclass, field
@@ -18,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .blas import controller as blas_controller
-from .errors import BadInputError
+from ..core.blas import controller as blas_controller
+from ..core.errors import BadInputError
+from ..io.hashing import folder_hash
 from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
 
 HEADER = "units: millimetres; axes: +y up, +z forward (the face looks down +z), +x toward the subject's left"
@@ -28,19 +28,6 @@ THUMB_PX = 256
 # png_bytes level of an asset's PNGs (albedo, thumbnail, heat maps): igzip, the 2k albedo in 19 ms
 # (zlib level 3 took 177 ms for 4 % less), a thumbnail in 0.5 ms (zlib level 6: 7.6 ms, 20 % less).
 PNG_LEVEL = 2
-
-
-def folder_hash(folder: Path) -> str:
-    """sha256 (16 hex) of a model folder's config.json and weights.safetensors."""
-    h = hashlib.sha256()
-    for name in ("config.json", "weights.safetensors"):
-        p = Path(folder) / name
-        if p.exists():
-            h.update(name.encode())
-            with open(p, "rb") as f:
-                for block in iter(lambda: f.read(1 << 20), b""):
-                    h.update(block)
-    return h.hexdigest()[:16]
 
 
 @dataclass
@@ -61,7 +48,7 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
 
     A missing model or kit raises before any item runs.
     """
-    from .model import load_shape_model, model_template
+    from ..shape.load import load_shape_model, model_template
 
     name = model_name or recipe.model
     template = model_template(name, src)
@@ -69,11 +56,11 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
     models = Models(shape, template, hashes={"shape": folder_hash(shape.source), "template": template.hash})
     tex = recipe.textures
     if tex.enabled and tex.source == "procedural":
-        from . import __version__
+        from ..core.version import __version__
 
         models.hashes["texture"] = f"procedural {__version__}"
     elif tex.enabled:
-        from .texture.sample import load_texture_gan, load_upscaler
+        from ..texture.sample import load_texture_gan, load_upscaler
 
         models.gan = load_texture_gan(tex.model)
         trained_for = (models.gan.model_config.get("template") or {}).get("hash")
@@ -86,19 +73,19 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
             models.upscaler = load_upscaler(tex.upscaler)
             models.hashes["texture_upscaler"] = folder_hash(models.upscaler.source)
         check_resolution(recipe, models)
-    from .template import ICT_NAME
+    from ..template import ICT_NAME
 
     is_ict = template.name == ICT_NAME
     if recipe.interior and not is_ict:
         raise BadInputError("eyes, teeth and mouth interior exist only for the ICT template; set interior: false",
                             key="interior")
     if recipe.interior is None and is_ict or recipe.interior:
-        from .interior import load_interior_model
+        from ..interior import load_interior_model
 
         models.interior = load_interior_model(src)
         models.hashes["interior"] = "ict-facekit"
     if recipe.expressions:
-        from .assets.expressions import expression_deltas, head_expression_deltas
+        from ..interior.expressions import expression_deltas, head_expression_deltas
 
         if not is_ict:
             raise BadInputError("the ARKit expression shapes exist only for the ICT template", key="expressions")
@@ -129,7 +116,7 @@ def _random_key(recipe: Recipe, index: int) -> int:
 
 def base_latent(models: Models, base: BaseFace) -> tuple[np.ndarray, float | None]:
     """(z (Z,), encoding error mm or None): a seed's sampled z, or the encoder's mean for a mesh."""
-    from .sample import sample_latents
+    from ..shape.sample import sample_latents
 
     if base.kind == "seed":
         return sample_latents(models.shape, base.seed, [base.index])[0], None
@@ -144,7 +131,7 @@ def apply_parts(models: Models, recipe: Recipe, index: int, z: np.ndarray,
                 controls: tuple[tuple[str, PartControl], ...], named: dict[str, np.ndarray]) -> np.ndarray:
     """Part-wise control: each listed part's sub-latent resampled, taken from another face, or
     scaled about the prior mean by its temperature."""
-    from .sample import sample_latents
+    from ..shape.sample import sample_latents
 
     z = np.array(z, np.float32)
     cfg = models.shape.config
@@ -168,7 +155,7 @@ def item_latent(models: Models, recipe: Recipe, index: int, named: dict[str, np.
 
     ``named`` caches the latents of named faces (other faces may take parts from them).
     """
-    from .sample import sample_latents
+    from ..shape.sample import sample_latents
 
     named = {} if named is None else named
     if index >= len(recipe.faces):
@@ -205,8 +192,8 @@ def texture_source(recipe: Recipe, index: int) -> tuple[int, int]:
 
 def albedo_srgb8(models: Models, recipe: Recipe, index: int) -> np.ndarray:
     """(H, 2H, 3) uint8 sRGB atlas of item ``index`` at the recipe's resolution."""
-    from .texture.albedo import downsample_atlas, from_srgb8, make_albedo, to_srgb8
-    from .texture.sample import sample_encoded
+    from ..texture.albedo import downsample_atlas, from_srgb8, make_albedo, to_srgb8
+    from ..texture.sample import sample_encoded
 
     seed, k = texture_source(recipe, index)
     if recipe.textures.source == "procedural":
@@ -234,10 +221,10 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     The returned dict has ``files`` {name: sha256}, ``metrics`` (deterministic) and ``seconds``
     (the timing breakdown, kept out of the manifest).
     """
-    from .assets.writer import write_asset
-    from .edit import edit
-    from .io.images import png_bytes
-    from .render import heat_map
+    from ..assets.writer import write_asset
+    from ..io.images import png_bytes
+    from ..render import heat_map
+    from ..shape.edit import edit
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # same bits in every worker (see the module docstring)
@@ -263,7 +250,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
         if face is not None:
             metrics["base"] = face.base.describe()
         if face is not None and face.edits:
-            from .assets.writer import obj_asset_bytes
+            from ..assets.writer import obj_asset_bytes
 
             obj, _ = obj_asset_bytes(template, verts, asset_id=aid,
                                      header_lines=[f"facegen {aid}, before its edits", HEADER])
@@ -301,8 +288,8 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                   f"models: {', '.join(f'{k} {v}' for k, v in sorted(models.hashes.items()))}", HEADER]
         head = None
         if models.interior is not None:
-            from .assets.writer import head_normals, write_head_asset
-            from .interior import complete_head, interior_materials
+            from ..assets.writer import head_normals, write_head_asset
+            from ..interior import complete_head, interior_materials
 
             head = complete_head(models.interior, verts)
             materials = interior_materials(models.interior, *texture_source(recipe, index))
@@ -352,14 +339,15 @@ def thumbnail(template, verts: np.ndarray, albedo: np.ndarray, head=None, materi
     """(THUMB_PX, 2 THUMB_PX, 3) uint8: front and three-quarter views of a skin ``verts`` in its
     ``albedo`` (uint8 atlas), framed on the skin; with ``head`` (its complete head) the interior
     too (head_preview, ``rest`` as there; ``normals``: head_normals(head) if at hand)."""
-    from .render import Camera, render, side_by_side, vertex_normals
-    from .texture.atlas import vertex_colors
+    from ..meshops.normals import vertex_normals
+    from ..render import Camera, render, side_by_side
+    from ..texture.atlas import vertex_colors
 
     colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
     rverts, rtris = verts, template.tris
     if head is not None:
         if normals is None:
-            from .assets.writer import head_normals
+            from ..assets.writer import head_normals
 
             normals = head_normals(head)
         rverts, rtris, colors, normals = head_preview(head, colors, materials, rest=rest, normals=normals)
@@ -419,13 +407,12 @@ def _preview_tris(components: tuple, rest: np.ndarray | None) -> tuple[np.ndarra
     """(the head vertices drawn, the triangles on them) of the components shown,
     PREVIEW_DECIMATE ones decimated on ``rest`` and eyeballs cut to their camera side (cached
     by head_preview: a model's components and rest shape are shared by its heads)."""
-    from .io.obj import triangulate
-    from .meshops.sampling import decimate
+    from ..interior.fit import IRIS_POLYS
+    from ..io.obj import triangulate
+    from ..meshops.sampling import decimate
+    from ..render import view_rotation
 
-    from .interior.fit import IRIS_POLYS
-    from .render import _rotation
-
-    cameras = np.stack([_rotation(v).T @ [0.0, 0.0, 1.0] for v in PREVIEW_VIEWS])  # towards each camera
+    cameras = np.stack([view_rotation(v).T @ [0.0, 0.0, 1.0] for v in PREVIEW_VIEWS])  # towards each camera
     out = []
     for c in components:
         tris = triangulate(c.polys)
@@ -458,7 +445,7 @@ def _map_colors(comp, mat, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
     map). The bilinear weights are kept per component and map size; a map given only as PNG
     bytes (a studio's, or the interior's static ones, the same for every head) is decoded and
     sampled once, the item's own eyes map comes as its array (``mat.image``)."""
-    from .assets.writer import sha256_hex
+    from ..assets.writer import sha256_hex
 
     if mat.image is not None:
         return _sampled_colors(comp, np.asarray(mat.image))
@@ -473,7 +460,7 @@ def _map_colors(comp, mat, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sampled_colors(comp, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from .assets.writer import _per_components
+    from ..assets.writer import _per_components
 
     own, pixels, weights = _per_components(_corner_weights, (comp, img.shape[0], img.shape[1]))
     rgb = img.reshape(-1, img.shape[2] if img.ndim == 3 else 1)[pixels, :3].astype(np.float64)
@@ -487,7 +474,7 @@ def _corner_weights(key: tuple):
     comp, height, width = key
     import scipy.sparse as sp
 
-    from .texture.atlas import uv_to_pixel
+    from ..texture.atlas import uv_to_pixel
 
     corners = comp.polys >= 0
     v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]
@@ -512,8 +499,8 @@ _DECODED: dict = {}
 
 def _decode_png(data: bytes) -> np.ndarray:
     """Decoded PNG bytes; the interior's static maps (the same bytes for every head) decode once."""
-    from .assets.writer import sha256_hex
-    from .io.images import read_image_bytes
+    from ..assets.writer import sha256_hex
+    from ..io.images import read_image_bytes
 
     key = sha256_hex(data)
     if key not in _DECODED:
