@@ -3,7 +3,7 @@
     PYTHONPATH=. .venv/bin/python benchmarks/bench_chebconv.py [--batch 16] [--repeats 30]
 
 K = 6, float32, ELU between layers, as the thesis decoder (sec. 2.3). Two variants run
-interleaved in one process (the machine's speed drifts over minutes, PERF.md):
+interleaved in one process (the machine's speed drifts over minutes):
 - ``facegen``: facegen.shape.chebconv (CSR int32 in a custom autograd.Function, transposes
   built once, Clenshaw with channel mixing first);
 - ``naive``: a straightforward port (COO ``torch.sparse.mm`` under PyTorch's autograd, the

@@ -5,7 +5,7 @@
 
 Each case is one mirrored handle pair on a landmark off the mid-plane, on a face from a fixed
 latent; only the handles' part's 8-dim sub-latent moves. Variants, run interleaved in one
-process (the machine's speed drifts over minutes, PERF.md):
+process (the machine's speed drifts over minutes):
 - ``reference``: ``facegen.shape.edit.edit`` with ``solver="reference"`` (autograd through the model, torch.optim.Adam);
 - ``fast_adam``: ``facegen.shape.fastedit.FastEditor.edit`` with ``solver="adam"`` (the same method);
 - ``fast_lm``: the same with ``solver="lm"`` (Levenberg-Marquardt on a smoothed eq. 2.7).

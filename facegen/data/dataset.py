@@ -19,10 +19,14 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..core.errors import BadInputError, MissingInputError
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 FORMAT = "facegen-dataset"
 VERSION = 1
@@ -109,7 +113,7 @@ def write_meta(folder: Path, meta: dict) -> None:
     (folder / "dataset.json").write_text(json.dumps(meta, indent=2) + "\n")
 
 
-def base_meta(template, count: int, source: dict, **extra) -> dict:
+def base_meta(template: Template, count: int, source: dict, **extra) -> dict:
     return {
         "format": FORMAT,
         "version": VERSION,

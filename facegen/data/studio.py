@@ -12,6 +12,7 @@ import os
 import shutil
 from itertools import combinations
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from tqdm import tqdm
@@ -37,8 +38,9 @@ def read_mesh_any(path: Path) -> tuple[np.ndarray, list[np.ndarray]]:
         loaded = trimesh.load(path, process=False, maintain_order=True, force="mesh")
     except Exception as e:  # trimesh raises many types for damaged files
         raise BadInputError(f"cannot read mesh ({e})", path=path) from None
-    verts = np.asarray(loaded.vertices, dtype=np.float64)
-    faces = np.asarray(loaded.faces, dtype=np.int64)
+    tm = cast("trimesh.Trimesh", loaded)  # force="mesh" gives one Trimesh
+    verts = np.asarray(tm.vertices, dtype=np.float64)
+    faces = np.asarray(tm.faces, dtype=np.int64)
     if not np.all(np.isfinite(verts)):
         bad = int(np.nonzero(~np.isfinite(verts).all(1))[0][0])
         raise BadInputError(f"vertex {bad} is not finite (NaN or inf)", path=path)
@@ -121,7 +123,7 @@ def import_scans(
         verts.flush()
         del verts
         template_info = {}
-        if template_mesh:
+        if template_mesh and parts:  # load_template refused a studio mesh without parts
             (stage / "template").mkdir()
             shutil.copyfile(template_mesh, stage / "template" / "template.obj")
             shutil.copyfile(parts, stage / "template" / "parts.yaml")

@@ -1,6 +1,6 @@
 """Where models live, and which are installed.
 
-A model is a folder with ``config.json`` and ``weights.safetensors`` (docs/models.md). Folders
+A model is a folder with ``config.json`` and ``weights.safetensors`` (models/README.md). Folders
 are searched in ``$FACEGEN_MODELS`` (colon-separated), then ``./models``, then the ``models/``
 folder shipped beside the facegen package.
 """

@@ -47,7 +47,7 @@ def write_arrays(path: Path, key: str, arrays: dict[str, np.ndarray], what: str)
     try:
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as f:
-                np.savez(f, key=np.asarray(key), **arrays)
+                np.savez(f, key=np.asarray(key), **typing.cast(dict[str, typing.Any], arrays))  # savez's stub reads **arrays as its flags
     except WriteError as e:
         warnings.warn(f"{what} not cached: {e}", stacklevel=3)
 

@@ -34,10 +34,6 @@ class PolyMesh:
     poly_uvs: np.ndarray | None = None
     groups: tuple[tuple[str, int], ...] = ()
 
-    @property
-    def corner_counts(self) -> np.ndarray:
-        return (self.polys >= 0).sum(axis=1)
-
 
 def triangulate(polys: np.ndarray) -> np.ndarray:
     """Split padded polygons into triangles: quad (a, b, c, d) -> (a, b, c), (a, c, d).

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import cast
 
 import yaml
 
@@ -66,7 +67,7 @@ class Located:
         for k in self.value:
             if k not in allowed:
                 hint = f"; expected one of: {', '.join(sorted(allowed))}" if allowed else ""
-                Located(self.file, None, self._lines[k][0], self._child_key(k)).fail(f"unknown key{hint}")
+                Located(self.file, None, cast(dict, self._lines)[k][0], self._child_key(k)).fail(f"unknown key{hint}")
         for k in required:
             if k not in self.value:
                 self.fail(f"missing required key '{k}'", key=self._child_key(k))
@@ -118,7 +119,8 @@ class Located:
     def vec3(self) -> tuple[float, float, float]:
         if not isinstance(self.value, list) or len(self.value) != 3:
             self.fail(f"expected three numbers [x, y, z], got {_kind(self.value)}")
-        return tuple(c.number() for c in self.items())
+        x, y, z = (c.number() for c in self.items())
+        return x, y, z
 
     def choice(self, options: tuple[str, ...]) -> str:
         if self.value not in options:
@@ -191,10 +193,10 @@ def _construct(loader, node, path):
             lines[key] = (knode.start_mark.line + 1, sub)
         return value, lines
     if isinstance(node, yaml.SequenceNode):
-        value, lines = [], []
+        items, item_lines = [], []
         for item in node.value:
             v, sub = _construct(loader, item, path)
-            value.append(v)
-            lines.append((item.start_mark.line + 1, sub))
-        return value, lines
+            items.append(v)
+            item_lines.append((item.start_mark.line + 1, sub))
+        return items, item_lines
     return loader.construct_object(node, deep=True), None

@@ -80,7 +80,7 @@ class Hierarchy:
         for i, level in enumerate(self.levels):
             out[f"level{i}.verts"] = level.verts
             out[f"level{i}.tris"] = level.tris
-            out[f"level{i}.lambda_max"] = np.float64(level.lambda_max)
+            out[f"level{i}.lambda_max"] = np.asarray(level.lambda_max, dtype=np.float64)
             _put_csr(out, f"level{i}.laplacian", level.laplacian)
         for i, (d, u) in enumerate(zip(self.down, self.up)):
             _put_csr(out, f"down{i}", d)

@@ -33,8 +33,8 @@ def grid(nx: int, ny: int, spacing: float = 1.0) -> tuple[np.ndarray, np.ndarray
     """
     ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="xy")
     verts = np.stack([ii.ravel(), jj.ravel(), np.zeros(nx * ny)], axis=1).astype(np.float64) * spacing
-    i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="xy")
-    i, j = i.ravel(), j.ravel()
+    gi, gj = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1), indexing="xy")
+    i, j = gi.ravel(), gj.ravel()
     v00, v10, v01, v11 = i + nx * j, i + 1 + nx * j, i + nx * (j + 1), i + 1 + nx * (j + 1)
     flip = (i + j) % 2 == 1
     first = np.where(flip[:, None], np.stack([v00, v10, v01], 1), np.stack([v00, v10, v11], 1))

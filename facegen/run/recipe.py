@@ -45,12 +45,16 @@ import json
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..core.errors import FacegenError
 from ..io.yamlfile import Located, read_yaml_located
 from ..shape.problem import EditOptions, Handle
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 RECIPE_VERSION = 1
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._ -]*$")
@@ -142,14 +146,10 @@ class Recipe:
     def count(self) -> int:
         return len(self.faces) + self.random_count
 
-    @property
-    def has_edits(self) -> bool:
-        return any(f.edits for f in self.faces)
-
 
 def _options(node: Located, base: EditOptions) -> EditOptions:
     node.mapping(optional=OPTION_KEYS)
-    changes = {}
+    changes: dict[str, Any] = {}
     if "iterations" in node.value:
         changes["iterations"] = node.child("iterations").integer(minimum=0)
     if "lr" in node.value:
@@ -172,7 +172,7 @@ def _name(node: Located) -> str:
     return name
 
 
-def _handle(node: Located, template) -> Handle:
+def _handle(node: Located, template: Template) -> Handle:
     node.mapping(required=("vertex",), optional=("displacement", "target", "symmetric"))
     v = node.child("vertex")
     if isinstance(v.value, bool) or not isinstance(v.value, (int, str)):
@@ -194,7 +194,7 @@ def _handle(node: Located, template) -> Handle:
     return Handle(vertex=v.value, symmetric=symmetric, **{kind: vec})
 
 
-def _base(node: Located, template) -> BaseFace:
+def _base(node: Located, template: Template) -> BaseFace:
     if not isinstance(node.value, dict):
         node.fail("expected a mapping: {seed: S}, {obj: FILE} or {dataset: FOLDER, index: I}")
     kinds = [k for k in ("seed", "obj", "dataset") if k in node.value]
@@ -227,7 +227,7 @@ def _base(node: Located, template) -> BaseFace:
     return BaseFace("dataset", index=index, path=p.path(), verts=np.asarray(ds.vertices[index], np.float64))
 
 
-def _read_base_obj(p: Located, template) -> np.ndarray:
+def _read_base_obj(p: Located, template: Template) -> np.ndarray:
     from ..io.obj import read_obj
 
     try:
@@ -255,7 +255,7 @@ def _temperature(node: Located) -> float:
     return node.number(minimum=0)
 
 
-def _part_controls(node: Located, template, earlier: set[str], allow_from: bool) -> tuple[tuple[str, PartControl], ...]:
+def _part_controls(node: Located, template: Template, earlier: set[str], allow_from: bool) -> tuple[tuple[str, PartControl], ...]:
     node.mapping(optional=tuple(template.parts.names))
     out = []
     for name in template.parts.names:  # latent order, whatever the file's order
@@ -265,7 +265,7 @@ def _part_controls(node: Located, template, earlier: set[str], allow_from: bool)
         c.mapping(optional=("temperature", "resample", "from") if allow_from else ("temperature", "resample"))
         t = _temperature(c.child("temperature")) if "temperature" in c.value else 1.0
         resample = c.child("resample").boolean() if "resample" in c.value else False
-        source = None
+        source: str | BaseFace | None = None
         if "from" in c.value:
             f = c.child("from")
             if isinstance(f.value, str):
@@ -284,7 +284,7 @@ def _textures(node: Located) -> Textures:
     if isinstance(node.value, bool):
         return Textures(enabled=node.value)
     node.mapping(optional=("enabled", "source", "model", "upscaler", "resolution", "psi"))
-    kw = {}
+    kw: dict[str, Any] = {}
     if "enabled" in node.value:
         kw["enabled"] = node.child("enabled").boolean()
     if "source" in node.value:
@@ -308,7 +308,7 @@ def _texture_source(node: Located) -> tuple[int, int]:
     return node.child("seed").integer(minimum=0), node.child("index").integer(minimum=0) if "index" in node.value else 0
 
 
-def parse_recipe(path, template, *, out: str | Path | None = None, seed: int | None = None,
+def parse_recipe(path, template: Template, *, out: str | Path | None = None, seed: int | None = None,
                  count: int | None = None) -> Recipe:
     """Read and check a recipe against ``template`` (parts, landmarks, vertices, base meshes).
 
@@ -326,7 +326,7 @@ def parse_recipe(path, template, *, out: str | Path | None = None, seed: int | N
         out_path = doc.child("out").path()
     else:
         out_path = Path(path).parent / "out" / Path(path).stem
-    kw = {}
+    kw: dict[str, Any] = {}
     if "seed" in doc.value:
         kw["seed"] = doc.child("seed").integer(minimum=0)
     if "formats" in doc.value:
@@ -396,7 +396,7 @@ def slug(name: str) -> str:
     return name.replace(" ", "-")
 
 
-def _check_distinct(node: Located, handles, template) -> None:
+def _check_distinct(node: Located, handles, template: Template) -> None:
     vs = []
     for h in handles:
         v = template.vertex(h.vertex)

@@ -20,12 +20,16 @@ import csv
 import io
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from .edit import edit
 from .problem import EditOptions, Handle, edit_metrics, edited_parts, resolve_handles
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 INTERIOR_RINGS = 3
 
@@ -37,7 +41,7 @@ class SuiteEdit:
     handle: Handle
 
 
-def _interior(template, part: str, rings: int) -> np.ndarray:
+def _interior(template: Template, part: str, rings: int) -> np.ndarray:
     """Vertices of ``part`` at least ``rings`` edges away from any other part."""
     inside = template.parts.mask(part)
     outside = (~inside).astype(np.float64)
@@ -49,7 +53,7 @@ def _interior(template, part: str, rings: int) -> np.ndarray:
     return np.nonzero(keep)[0] if keep.any() else np.nonzero(inside)[0]
 
 
-def edit_suite(template) -> list[SuiteEdit]:
+def edit_suite(template: Template) -> list[SuiteEdit]:
     """Three edits per part: push out along the normal at the part's middle (8 mm), lift its
     top (6 mm), pull its front forward or, for paired parts, its outer side outward (6 mm).
     Paired parts: handles on the left piece, mirrored. Sizes like the thesis's figures 3.3-3.10
@@ -102,7 +106,7 @@ class LinearModel:
         return self.mean + (coeffs @ self.basis).reshape(-1, 3)
 
 
-def linear_edit(lm: LinearModel, template, base: np.ndarray, handles: list[Handle], w_reg: float = 3.0) -> dict:
+def linear_edit(lm: LinearModel, template: Template, base: np.ndarray, handles: list[Handle], w_reg: float = 3.0) -> dict:
     """Minimize mean_h ||v_h - c_h||^2 + w_reg * mean_{others, xyz} (change)^2 over the PCA
     coefficients: a K x K linear system (the basis is orthonormal, so B^T B = I)."""
     start = time.perf_counter()
@@ -120,19 +124,19 @@ def linear_edit(lm: LinearModel, template, base: np.ndarray, handles: list[Handl
     return _metrics(template, face0, face, vertices, targets, time.perf_counter() - start)
 
 
-def _metrics(template, face0, face, vertices, targets, seconds) -> dict:
+def _metrics(template: Template, face0, face, vertices, targets, seconds) -> dict:
     d_in, d_out, residual = edit_metrics(template, face0, face, edited_parts(template, vertices), vertices, targets)
     return {"delta_in": d_in, "delta_out": d_out, "residual": residual, "seconds": seconds}
 
 
-def _vae_edit(model, template, base: np.ndarray, handles, options: EditOptions) -> dict:
+def _vae_edit(model, template: Template, base: np.ndarray, handles, options: EditOptions) -> dict:
     with torch.no_grad():
         z, _ = model.encode(torch.as_tensor(base, dtype=torch.float32)[None])
     r = edit(model, template, z[0].numpy(), handles, options)  # measured from the decoded base
     return {"delta_in": r.delta_in, "delta_out": r.delta_out, "residual": r.residual, "seconds": r.seconds}
 
 
-def run_ablation(template, base_faces: np.ndarray, train_faces: np.ndarray, model, *, no_contrastive=None,
+def run_ablation(template: Template, base_faces: np.ndarray, train_faces: np.ndarray, model, *, no_contrastive=None,
                  coma=None, options: EditOptions = EditOptions(), progress: bool = True) -> list[dict]:
     """Rows of the table: one per method, mean delta_in / delta_out / residual (mm), ms per edit."""
     from tqdm import tqdm

@@ -5,7 +5,7 @@ matrices, so a layer transposes its input to (V, B, C) once and hands back a tra
 a chain of ``ChebConv`` / ``SparseOperator`` / pointwise layers therefore stays in the
 (V, B, C) memory layout and only the very first and last transposes copy.
 
-Speed (see PERF.md): sparse matrices are CSR with int32 indices inside a custom
+Speed (benchmarks/bench_chebconv.py): sparse matrices are CSR with int32 indices inside a custom
 ``autograd.Function`` whose backward multiplies by a transpose built once (the scaled
 Laplacian is symmetric, so it is its own transpose); the filter runs the Clenshaw recurrence
 after mixing channels, so its K - 1 sparse products run on C_out channels.

@@ -16,12 +16,16 @@ is the straightforward autograd loop it reproduces.
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from .fastedit import FastEditor
 from .problem import EditOptions, EditResult, Handle, edit_result, edited_parts, free_mask, resolve_handles
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 
 def fast_editor(model):
@@ -33,7 +37,7 @@ def fast_editor(model):
     return editor
 
 
-def edit(model, template, z: np.ndarray, handles: list[Handle], options: EditOptions = EditOptions()) -> EditResult:
+def edit(model, template: Template, z: np.ndarray, handles: list[Handle], options: EditOptions = EditOptions()) -> EditResult:
     """Apply one edit to the face with latent ``z`` (Z,). See the module docstring.
 
     solver "adam" (default) and "lm" run on the frozen fast decoder (facegen.shape.fastedit);
@@ -78,7 +82,7 @@ def edit(model, template, z: np.ndarray, handles: list[Handle], options: EditOpt
                        options.iterations, time.perf_counter() - start, losses)
 
 
-def edit_sequence(model, template, z: np.ndarray, edits: list[list[Handle]],
+def edit_sequence(model, template: Template, z: np.ndarray, edits: list[list[Handle]],
                   options: EditOptions = EditOptions()) -> list[EditResult]:
     """Apply edits in turn, each starting from the previous result (section 2.7)."""
     results = []

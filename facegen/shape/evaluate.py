@@ -5,13 +5,18 @@ Distances between two faces are the mean per-vertex Euclidean distance in mm.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
 from .train import evaluate as _recon_error
 
+if TYPE_CHECKING:
+    from ..template import Template
 
-def recon_report(model, dataset, template, val_fraction: float | None = None) -> dict:
+
+def recon_report(model, dataset, template: Template, val_fraction: float | None = None) -> dict:
     """Reconstruction error (from mu) on the training and validation splits, overall and per part."""
     if val_fraction is None:
         val_fraction = float(getattr(model, "training_val_fraction", 0.2))
@@ -84,7 +89,7 @@ def sample_report(model, dataset, count: int = 1000, seed: int = 0, val_fraction
     }
 
 
-def locality_report(model, dataset, template, count: int = 50, seed: int = 0, val_fraction: float = 0.2) -> dict:
+def locality_report(model, dataset, template: Template, count: int = 50, seed: int = 0, val_fraction: float = 0.2) -> dict:
     """How local each sub-latent is: resample part i's sub-latent from N(0, 1) on validation faces.
 
     For each part: delta_in / delta_out, the mean displacement (mm) of vertices inside / outside

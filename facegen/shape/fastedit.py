@@ -2,7 +2,7 @@
 
 ``facegen.shape.edit.edit`` is the exact, straightforward reference: PyTorch autograd through the
 whole ``MeshDecoder`` for every Adam step. Here the decoder's weights are frozen and only a few
-latent dimensions move, which allows (see ``../shared/PERF.md``):
+latent dimensions move, which allows (measured in benchmarks/edit_latency.py, docs/editing.md):
 
 - the FC layer as an affine map of the free dimensions: ``fc(z) = fc(z0) + W_free (z_f - z0_f)``,
   ``fc(z0)`` computed once per edit;
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -40,6 +41,9 @@ from torch.nn import functional as F
 
 from ..core.errors import BadInputError
 from .problem import EditOptions, EditResult, edit_result, edited_parts, free_mask, resolve_handles
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 SOLVERS = ("adam", "lm")
 
@@ -516,7 +520,7 @@ class FastEditor:
         return p, losses, {"forward_s": t_fwd, "backward_s": 0.0, "step_s": t_step}
 
     # ---- the whole edit, like facegen.shape.edit.edit ------------------------------------------
-    def edit(self, template, z: np.ndarray, handles, options: EditOptions = EditOptions(), **solver_args) -> EditResult:
+    def edit(self, template: Template, z: np.ndarray, handles, options: EditOptions = EditOptions(), **solver_args) -> EditResult:
         """``facegen.shape.edit.edit`` with the fast solver (options.solver "adam" or "lm")."""
         start = time.perf_counter()
         z0 = np.asarray(z, dtype=np.float32).reshape(-1)

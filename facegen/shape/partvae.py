@@ -16,6 +16,7 @@ scalar over all coordinates, mm) come from the training split. Inputs and output
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -23,6 +24,9 @@ from torch import nn
 
 from ..meshops.hierarchy import Hierarchy
 from .chebconv import ChebConv, SparseOperator
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 LOGVAR_RANGE = (-8.0, 4.0)  # clamped: an early exp(logvar) blow-up made the KL term diverge
 
@@ -181,12 +185,8 @@ class ShapeVAE(nn.Module):
         """z (B, Z) -> verts (B, V, 3) mm."""
         return self.denormalize(self.decoder(z))
 
-    def prior_latent(self, eps: torch.Tensor) -> torch.Tensor:
-        """eps (B, Z) standard normal -> z (B, Z) under the sampling prior."""
-        return self.prior_mean + eps @ self.prior_scale.T
 
-
-def build_model(config: ShapeModelConfig, template, mean_face: np.ndarray, std: float) -> ShapeVAE:
+def build_model(config: ShapeModelConfig, template: Template, mean_face: np.ndarray, std: float) -> ShapeVAE:
     """Build the network for ``template`` (its hierarchies come from the content-keyed cache)."""
     from ..meshops.hierarchy import hierarchy_for_template, part_hierarchies
 

@@ -11,11 +11,14 @@ decoder) and facegen.shape.edit (the plain autograd reference).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
 from ..core.errors import BadInputError
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 REFLECT = np.array([-1.0, 1.0, 1.0])
 
@@ -79,7 +82,7 @@ class EditResult:
     losses: list[float] = field(default_factory=list)
 
 
-def resolve_handles(template, handles: list[Handle], verts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def resolve_handles(template: Template, handles: list[Handle], verts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Handle vertices (H,) and targets (H, 3) mm on the face ``verts`` (V, 3), mirrors added."""
     if not handles:
         raise BadInputError("an edit needs at least one handle", key="handles")
@@ -99,19 +102,18 @@ def resolve_handles(template, handles: list[Handle], verts: np.ndarray) -> tuple
                     target.append(verts[m] + np.asarray(h.displacement) * REFLECT)
                 else:
                     target.append(np.asarray(h.target, float) * REFLECT)
-    index = np.asarray(index)
-    if len(set(index.tolist())) != len(index):
+    if len(set(index)) != len(index):
         raise BadInputError("two handles (or a handle and its mirror) pull the same vertex", key="handles")
-    return index, np.asarray(target)
+    return np.asarray(index), np.asarray(target)
 
 
-def edited_parts(template, vertices: np.ndarray) -> tuple[str, ...]:
+def edited_parts(template: Template, vertices: np.ndarray) -> tuple[str, ...]:
     """The parts the handle vertices lie in, in latent order."""
     ids = sorted(set(template.part_ids[vertices].tolist()))
     return tuple(template.parts.names[i] for i in ids)
 
 
-def free_mask(model, template, parts: tuple[str, ...], scope: str) -> np.ndarray:
+def free_mask(model, template: Template, parts: tuple[str, ...], scope: str) -> np.ndarray:
     """(Z,) bool: the latent dimensions an edit may move (its parts' sub-latents, or all)."""
     size = model.config.latent_size
     if scope == "global":
@@ -122,7 +124,7 @@ def free_mask(model, template, parts: tuple[str, ...], scope: str) -> np.ndarray
     return free
 
 
-def edit_metrics(template, face0, face, parts, vertices, targets) -> tuple[float, float, float]:
+def edit_metrics(template: Template, face0, face, parts, vertices, targets) -> tuple[float, float, float]:
     """Section 3.3: (delta_in, delta_out, residual) in mm for an edit of ``parts``."""
     moved = np.linalg.norm(np.asarray(face, np.float64) - np.asarray(face0, np.float64), axis=1)
     inside = np.isin(template.part_ids, [template.parts.index(p) for p in parts])
@@ -131,7 +133,7 @@ def edit_metrics(template, face0, face, parts, vertices, targets) -> tuple[float
     return float(moved[inside].mean()), delta_out, residual
 
 
-def edit_result(template, z_new, face0, face, parts, vertices, targets, iterations, seconds, losses) -> EditResult:
+def edit_result(template: Template, z_new, face0, face, parts, vertices, targets, iterations, seconds, losses) -> EditResult:
     """Package an edit with the section 3.3 metrics (mm)."""
     face = np.asarray(face, np.float64)
     delta_in, delta_out, residual = edit_metrics(template, face0, face, parts, vertices, targets)

@@ -168,6 +168,8 @@ def multipie_names() -> list[str]:
 def ict_skin_mesh(folder: Path) -> PolyMesh:
     """The kit's neutral skin (vertices 0-11247, polygons 0-11143), mm."""
     full = kit.read_neutral(folder)
+    if full.uvs is None or full.poly_uvs is None:
+        raise BadInputError("the kit's neutral mesh has no UVs", path=folder)
     polys = full.polys[: kit.SKIN_POLYS]
     if polys.max() >= kit.SKIN_VERTS:
         raise BadInputError("skin polygons reach beyond vertex 11247: not the ICT-FaceKit topology", path=folder)

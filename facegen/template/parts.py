@@ -103,7 +103,8 @@ def load_parts(path: str | os.PathLike, vertex_count: int) -> Parts:
     if not isinstance(parts, dict) or not parts:
         raise BadInputError("expected a non-empty mapping of part names", path=path, key="parts")
     part_ids = np.full(vertex_count, -1, dtype=np.int64)
-    names, paired = [], []
+    names: list[str] = []
+    paired: list[bool] = []
     for k, (name, entry) in enumerate(parts.items()):
         key = f"parts.{name}"
         if not isinstance(entry, dict):

@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..render import Camera, render, side_by_side, swatch_legend
+
+if TYPE_CHECKING:
+    from . import Template
 
 # Distinct, print-friendly colours, one per part in the default order.
 PART_COLORS = np.array([
@@ -27,7 +32,7 @@ def part_colors(n: int) -> np.ndarray:
     return np.stack([0.55 + 0.35 * np.cos(2 * np.pi * (hues + s)) for s in (0, 1 / 3, 2 / 3)], 1)
 
 
-def parts_picture(template, size: int = 560) -> np.ndarray:
+def parts_picture(template: Template, size: int = 560) -> np.ndarray:
     """(size, ~3 * size, 3) uint8: front view, side view, legend."""
     colors = part_colors(len(template.parts.names))[template.part_ids]
     views = [render(template.verts, template.tris, colors, Camera(view=v, width=size, height=size))
