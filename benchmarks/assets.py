@@ -29,7 +29,7 @@ from common import cpu_name  # noqa: E402
 
 def run_sample(count: int, jobs: int, extra: list[str]) -> tuple[float, dict]:
     out = Path(tempfile.mkdtemp(prefix="facegen-bench-")) / "heads"
-    cmd = [sys.executable, "-c", "import sys; from facegen.commands.main import main; sys.exit(main())", "sample",
+    cmd = [sys.executable, "-c", "import sys; from facegen.commands import main; sys.exit(main())", "sample",
            "--count", str(count), "--seed", "0", "--out", str(out), "--jobs", str(jobs), *extra]
     start = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -7,7 +7,7 @@
     (w ~ N(0, 1), facegen.data.ict.identity_weights(0, range(n))), and the skin residual of the
     fit on decoded faces (sample_faces(load_shape_model(), n, seed=0));
 (c) collisions on the decoded heads: eyelid / lip vertices inside an eyeball / a tooth (exact
-    winding-number test, facegen.interior.fit.penetrations), with and without resolution;
+    winding-number test, facegen.interior.penetration.penetrations), with and without resolution;
 (d) cost per asset on one thread: fit + placement, the interior maps, the bigger writer,
     against writing the skin-only asset.
 """
@@ -56,15 +56,18 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/interior.json"))
     args = ap.parse_args()
 
+    from facegen.assets.layout import head_layout, skin_layout
+    from facegen.assets.preview import preview_layout, thumbnail
     from facegen.assets.writer import head_normals, write_asset, write_head_asset
     from facegen.data.ict import identity_weights
     from facegen.interior import complete_head, kit_head, load_interior_model, textures
-    from facegen.interior import fit as fit_mod
+    from facegen.interior.collisions import LIP_CLEARANCE_MM, MAX_RETREAT_MM, RESOLVE_TARGET_MM, shells
     from facegen.interior.expressions import expression_deltas, head_expression_deltas
+    from facegen.interior.model import KIT_VERTS
+    from facegen.interior.penetration import penetrations
     from facegen.io import kit
     from facegen.io.obj import read_obj_vertices
     from facegen.meshops.geometry import kabsch
-    from facegen.run.heads import thumbnail
     from facegen.shape.load import load_shape_model
     from facegen.shape.sample import sample_faces
     from facegen.template import load_template
@@ -78,13 +81,13 @@ def main() -> None:
     first = {}
     t = time.perf_counter()
     for i in range(kit.N_IDENTITIES):
-        read_obj_vertices(folder / f"identity{i:03d}.obj", fit_mod.KIT_VERTS)
+        read_obj_vertices(folder / f"identity{i:03d}.obj", KIT_VERTS)
     first["read_100_identity_objs_s"] = round(time.perf_counter() - t, 3)
     t = time.perf_counter()
     model = load_interior_model(folder)
     first["load_interior_model_s"] = round(time.perf_counter() - t, 3)
     t = time.perf_counter()
-    fit_mod._shells(model)
+    shells(model)
     first["collision_shells_s"] = round(time.perf_counter() - t, 3)
     t = time.perf_counter()
     textures.interior_materials(model, 0, 0)
@@ -148,7 +151,7 @@ def main() -> None:
         for c in model.components:
             a, b = c.vertex_range
             per[c.name].append(e[a : b + 1].mean())
-        kit_pen.append(fit_mod.penetrations(model, ref))
+        kit_pen.append(penetrations(model, ref))
     res["b_kit_identities"] = {
         "count": args.identities, "weights": "facegen.data.ict.identity_weights(0, range(count)), N(0, 1)",
         "interior_mean_error_mm": stats(interior),
@@ -174,7 +177,7 @@ def main() -> None:
     keys = ("eyelids_left", "eyelids_right", "lips_teeth")
 
     def collisions(hs) -> dict:
-        pens = [fit_mod.penetrations(model, h) for h in hs]
+        pens = [penetrations(model, h) for h in hs]
         out = {}
         for k in keys:
             d = np.array([p[k] for p in pens])
@@ -192,7 +195,7 @@ def main() -> None:
     res["c_collisions"] = {
         "heads": len(faces), "rim": "skin vertices within 3 polygon rings of the eye / mouth seam "
                                     "(170 per eye, 296 lips); pieces: sclera (closed), each tooth (closed)",
-        "kit_neutral": {k: round(v, 3) for k, v in fit_mod.penetrations(model, model.neutral).items()
+        "kit_neutral": {k: round(v, 3) for k, v in penetrations(model, model.neutral).items()
                         if not k.endswith("_excess")},
         "kit_identities_own_interior": {k: {"worst_mm": round(max(p[k] for p in kit_pen), 3),
                                             "share_over_0.5mm": round(float(np.mean([p[k] > 0.5 for p in kit_pen])), 3)}
@@ -202,8 +205,8 @@ def main() -> None:
         "retreat_mm": retreat,
         "lip_push_mm": {**stats([h.lip_push_mm for h in heads]),
                         "share_of_heads_pushed": round(float(np.mean([h.lip_push_mm > 0 for h in heads])), 4)},
-        "resolve_target_mm": fit_mod.RESOLVE_TARGET_MM, "max_retreat_mm": fit_mod.MAX_RETREAT_MM,
-        "lip_clearance_mm": fit_mod.LIP_CLEARANCE_MM,
+        "resolve_target_mm": RESOLVE_TARGET_MM, "max_retreat_mm": MAX_RETREAT_MM,
+        "lip_clearance_mm": LIP_CLEARANCE_MM,
     }
 
     # (d) cost per asset, one thread
@@ -218,6 +221,13 @@ def main() -> None:
     thumb_skin, thumb_head = [], []
     albedo_img = np.full((64, 128, 3), 180, np.uint8)
     skin_only_head = lambda v: SimpleNamespace(verts=v, components=(model.components[0],))  # noqa: E731
+    # What facegen sample builds once when the models load (facegen.run.heads.add_layouts).
+    mats0 = textures.interior_materials(model, 0, 0)
+    shared = [m.texture_png for m in mats0 if m.texture_png is not None and m.image is None]
+    skin_lay = skin_layout(template)
+    head_lay = head_layout(model.components, len(model.neutral), shared_maps=shared)
+    skin_part_lay = head_layout((model.components[0],), template.n_verts)
+    preview = preview_layout(model.components, mats0, rest=model.neutral)
     for i in range(n):
         f = faces[i]
         fits.append(timed(lambda: complete_head(model, f), 1)[0])
@@ -235,16 +245,17 @@ def main() -> None:
         thumb_skin.append(timed(lambda: thumbnail(template, f, albedo_img), 1)[0])
         nrm = head_normals(h)  # computed once per asset, counted in the writer (which takes it in facegen sample)
         thumb_head.append(timed(lambda: thumbnail(template, f, albedo_img, h, mats, rest=model.neutral,
-                                                  normals=nrm), 1)[0])
-        w_skin.append(timed(lambda: write_asset(tmp / f"s{i}", "a", template, f32, albedo), 1)[0])
-        w_head.append(timed(lambda: write_head_asset(tmp / f"h{i}", "a", h, albedo, materials=mats), 1)[0])
-        w_head_skin.append(timed(lambda: write_head_asset(tmp / f"hs{i}", "a", skin_only_head(f), albedo), 1)[0])
+                                                  normals=nrm, preview=preview), 1)[0])
+        w_skin.append(timed(lambda: write_asset(tmp / f"s{i}", "a", template, f32, albedo, layout=skin_lay), 1)[0])
+        w_head.append(timed(lambda: write_head_asset(tmp / f"h{i}", "a", h, albedo, materials=mats, layout=head_lay), 1)[0])
+        w_head_skin.append(timed(lambda: write_head_asset(tmp / f"hs{i}", "a", skin_only_head(f), albedo,
+                                                         layout=skin_part_lay), 1)[0])
         w_skin_m.append(timed(lambda: write_asset(tmp / f"sm{i}", "a", template, f32, albedo,
-                                                  morph_targets=skin_deltas), 1)[0])
+                                                  morph_targets=skin_deltas, layout=skin_lay), 1)[0])
         tg = []
         targets_ms.append(timed(lambda: tg.append(h.morph_targets(head_deltas)), 1)[0])
         w_head_m.append(timed(lambda: write_head_asset(tmp / f"hm{i}", "a", h, albedo, materials=mats,
-                                                       morph_targets=tg[0]), 1)[0])
+                                                       morph_targets=tg[0], layout=head_lay), 1)[0])
     size = lambda d: sum(p.stat().st_size for p in d.iterdir())  # noqa: E731
     for key, times in (("complete_head_ms", fits), ("complete_head_without_resolve_ms", fits_plain),
                        ("interior_materials_ms", maps), ("eyes_image_ms", eyes_paint), ("eyes_png_ms", eyes_png),
@@ -269,7 +280,7 @@ def main() -> None:
                         "head_53_targets": round(size(tmp / "hm0") / 1e6, 2)}
     cost["note"] = ("medians over items, one item each call; the skin-only baselines write the same 64 x 128 albedo; "
                     "extra = complete_head + interior_materials + write_head_asset - write_asset (the skin-only "
-                    "writer) + thumbnail of the head - thumbnail of the skin (facegen.run.heads.thumbnail, 64 x 128 albedo); "
+                    "writer) + thumbnail of the head - thumbnail of the skin (facegen.assets.preview.thumbnail, 64 x 128 albedo; layouts built once, as facegen sample does); "
                     "vs_same_writer: minus write_head_asset of the skin component alone instead of write_asset")
     res["d_cost"] = cost
     res["loadavg_before_after"] = [list(load_before), list(os.getloadavg())]

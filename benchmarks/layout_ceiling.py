@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from common import write_result  # noqa: E402
 
-from facegen.texture.albedo import load_albedo_set  # noqa: E402
+from facegen.texture.albedoset import load_albedo_set  # noqa: E402
 from facegen.texture.evaluate import psnr  # noqa: E402
 from facegen.texture.upscaler import atlas_downscale, bicubic_up  # noqa: E402
 

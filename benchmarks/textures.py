@@ -319,7 +319,7 @@ def main() -> None:
         return
 
     from facegen.template import load_template
-    from facegen.texture.albedo import from_srgb8, load_albedo_set, to_srgb8
+    from facegen.texture import from_srgb8, load_albedo_set, to_srgb8
     from facegen.texture.evaluate import seam_report, texture_report, upscaled_samples
     from facegen.texture.sample import load_texture_gan, load_upscaler, sample_albedo
 

@@ -1,3 +1,6 @@
-from .commands.main import main
+"""`python -m facegen` (and `torchrun -m facegen`): the facegen command line."""
 
-main()
+from .commands import main
+
+if __name__ == "__main__":
+    main()

@@ -10,13 +10,13 @@ from scipy.spatial import Delaunay
 
 from facegen.core.errors import BadInputError, WriteError
 from facegen.io.images import read_image, write_image
-from facegen.texture import albedo as albedo_mod
-from facegen.texture import atlas
-from facegen.texture.albedo import (
+from facegen.texture import (
     AlbedoOptions,
+    atlas,
     import_albedo,
     load_albedo_set,
     make_albedo,
+    render_albedo,
     sample_albedo_params,
     to_srgb8,
     write_albedo_set,
@@ -372,4 +372,4 @@ def test_procedural_needs_landmarks(template):
 
     bare = dataclasses.replace(template, landmarks={}, hash="no-landmarks")
     with pytest.raises(BadInputError, match="landmarks"):
-        albedo_mod.render_albedo(bare, sample_albedo_params(0, 0), 16)
+        render_albedo(bare, sample_albedo_params(0, 0), 16)

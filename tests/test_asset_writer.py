@@ -7,6 +7,7 @@ import os
 import struct
 import warnings
 import zlib
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -21,13 +22,19 @@ from facegen.assets import (
     expression_deltas,
     glb_bytes,
     gltf_validator,
+    head_layout,
     obj_asset_bytes,
+    skin_layout,
     split_seams,
     validate_glbs,
     write_asset,
 )
+from facegen.assets.preview import head_preview, preview_layout
+from facegen.assets.writer import write_head_asset
 from facegen.core.errors import BadInputError
+from facegen.core.head import Component, Material
 from facegen.io import kit
+from facegen.io.images import png_bytes
 from facegen.io.obj import read_obj, triangulate
 
 
@@ -209,17 +216,18 @@ def test_same_inputs_same_bytes(template, tmp_path):
 
 
 def test_skin_obj_is_the_whole_mesh_written_by_obj_bytes(template):
-    """The skin OBJ keeps its topology lines per template; they are what obj_bytes writes for
-    the whole mesh (two faces in turn, so the second comes from the kept part)."""
+    """The skin OBJ takes its topology lines from the template's layout; they are what obj_bytes
+    writes for the whole mesh (two faces on one layout, as a run writes them)."""
     from facegen.assets.writer import _header
     from facegen.io.obj import PolyMesh, obj_bytes
 
+    layout = skin_layout(template)
     uv = np.asarray(template.uvs, dtype=np.float64) * np.array([0.5, 1.0])
     for seed in (0, 1):
         verts = _perturbed(template, seed)
         mesh = PolyMesh(verts=verts, polys=template.polys, uvs=uv, poly_uvs=template.poly_uvs)
         want = obj_bytes(mesh, header=_header("f", ["h"]), mtl_name="f.mtl", material="skin")
-        assert obj_asset_bytes(template, verts, asset_id="f", header_lines=["h"])[0] == want
+        assert obj_asset_bytes(template, verts, asset_id="f", header_lines=["h"], layout=layout)[0] == want
 
 
 def test_bad_input_is_refused_and_nothing_written(template, tmp_path):
@@ -244,6 +252,75 @@ def test_bad_input_is_refused_and_nothing_written(template, tmp_path):
         write_asset(tmp_path, "../f", template, verts, _png())
     assert err.value.key == "asset_id"
     assert list(tmp_path.iterdir()) == []
+
+
+# --------------------------------------------------------------------------- layouts
+
+
+def test_a_kept_skin_layout_gives_the_same_bytes_and_fits_only_its_template(template, tmp_path):
+    """load_models keeps one skin_layout per model: the writer's bytes are those it builds for
+    itself without one, and a layout of another template is refused before anything is written."""
+    layout = skin_layout(template)
+    verts = _perturbed(template)
+    for name in "abc":
+        (tmp_path / name).mkdir()
+    kept = write_asset(tmp_path / "a", "f", template, verts, _png(), header_lines=["h"], layout=layout)
+    assert kept == write_asset(tmp_path / "b", "f", template, verts, _png(), header_lines=["h"])
+    with pytest.raises(BadInputError) as err:
+        write_asset(tmp_path / "c", "f", template, verts, _png(), layout=skin_layout(_seam_template()))
+    assert err.value.key == "layout" and list((tmp_path / "c").iterdir()) == []
+
+
+def _grid_head(seed: int = 0):
+    """(head, materials): a seam grid as a two-component head, the lower rows 'skin', the upper
+    ones 'patch' (sharing the middle row, as the sockets share the skin's seam vertices) in an
+    opaque material whose map comes as PNG and as its array."""
+    tp = _seam_template(6)
+    n = len(tp.verts)
+    upper = tp.polys.min(1) >= n // 2 - 6
+
+    def component(name, material, rows):
+        return Component(name, material, np.flatnonzero(rows), tp.polys[rows], tp.uvs, tp.poly_uvs[rows],
+                         (0, n - 1), rigid=False)
+
+    comps = (component("skin", "skin", ~upper), component("patch", "patch", upper))
+    img = np.random.default_rng(seed).integers(0, 256, (8, 16, 3), dtype=np.uint8)
+    materials = [Material("skin", texture_png=_png()), Material("patch", texture_png=png_bytes(img), image=img)]
+    verts = _perturbed(tp, seed)
+    return SimpleNamespace(verts=verts, components=comps, rigid={}), materials
+
+
+def test_a_kept_head_layout_gives_the_same_bytes_and_fits_only_its_components(tmp_path):
+    head, mats = _grid_head()
+    layout = head_layout(head.components, len(head.verts), shared_maps=[mats[1].texture_png])
+    for name in "abc":
+        (tmp_path / name).mkdir()
+    kept = write_head_asset(tmp_path / "a", "h", head, _png(), materials=mats, layout=layout)
+    assert kept == write_head_asset(tmp_path / "b", "h", head, _png(), materials=mats)
+    assert kept["h_patch.png"] == layout.map_digests[0][1]
+    other, _ = _grid_head()  # the same polygons in other Component objects: another model's
+    with pytest.raises(BadInputError) as err:
+        write_head_asset(tmp_path / "c", "h", head, _png(), materials=mats,
+                         layout=head_layout(other.components, len(head.verts)))
+    assert err.value.key == "layout" and list((tmp_path / "c").iterdir()) == []
+
+
+def test_a_kept_preview_layout_gives_the_same_preview():
+    """head_preview from the model's PreviewLayout (map colours sampled once, weights kept per
+    map size) is head_preview without one, for a map given as its array and as PNG only."""
+    head, mats = _grid_head()
+    skin_colors = np.random.default_rng(1).random((len(head.verts), 3))
+    normals = np.random.default_rng(2).normal(size=head.verts.shape)
+    for materials in (mats, [replace(m, image=None) for m in mats]):
+        kept = preview_layout(head.components, materials)
+        assert len(kept.weights) + len(kept.map_colors) == 1
+        got = head_preview(head, skin_colors, materials, normals=normals, preview=kept)
+        for a, b in zip(got, head_preview(head, skin_colors, materials, normals=normals)):
+            np.testing.assert_array_equal(a, b)
+    other, _ = _grid_head()
+    with pytest.raises(BadInputError) as err:
+        head_preview(head, skin_colors, mats, preview=preview_layout(other.components, mats))
+    assert err.value.key == "preview"
 
 
 # --------------------------------------------------------------------------- validator

@@ -20,7 +20,7 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from facegen.commands.main import main
+from facegen.commands import main
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_texture_cli import save_tiny_upscaler  # noqa: E402
@@ -160,7 +160,7 @@ def test_resume_skips_verified_items_and_redoes_tampered_ones(kit_dir, tex, tmp_
 
 
 def _facegen(*args, **kw):
-    code = "import sys; from facegen.commands.main import main; sys.exit(main())"
+    code = "import sys; from facegen.commands import main; sys.exit(main())"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     return subprocess.Popen([sys.executable, "-c", code, *[str(a) for a in args]], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, **kw)

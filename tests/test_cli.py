@@ -4,7 +4,7 @@ import click
 import pytest
 from click.testing import CliRunner
 
-from facegen.commands.main import main
+from facegen.commands import main
 
 
 def _commands(group, prefix=()):

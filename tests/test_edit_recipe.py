@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 from synthetic import tiny_trained_model
 
-from facegen.commands.main import main
+from facegen.commands import main
 from facegen.core.errors import BadInputError, MissingInputError
 from facegen.data import load_dataset
 from facegen.io.obj import PolyMesh, read_obj, write_obj

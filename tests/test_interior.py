@@ -14,9 +14,10 @@ from facegen.assets import gltf_validator
 from facegen.assets.writer import head_glb_bytes, head_obj_bytes, write_head_asset
 from facegen.core.errors import BadInputError
 from facegen.core.head import Material
-from facegen.interior import complete_head, fit_identity, kit_head, load_interior_model, textures
-from facegen.interior import fit as fit_mod
+from facegen.interior import collisions, complete_head, contacts, fit_identity, kit_head, load_interior_model, textures
 from facegen.interior.expressions import expression_deltas, head_expression_deltas
+from facegen.interior.model import KIT_POLYS, KIT_VERTS, TWIN_MM
+from facegen.interior.penetration import penetrations
 from facegen.io import kit
 from facegen.io.obj import read_obj
 from facegen.meshops.geometry import kabsch
@@ -59,7 +60,7 @@ def _pairwise(x):
 def test_model_structure(model):
     names = [c.name for c in model.components]
     assert names[0] == "skin" and len(names) == 17
-    assert sum(len(c.poly_index) for c in model.components) == fit_mod.KIT_POLYS
+    assert sum(len(c.poly_index) for c in model.components) == KIT_POLYS
     # Exactly the 158 socket polygons touch the skin, through 158 skin vertices, all in sockets.
     assert len(model.seam_polys) == 158 and len(model.seam_verts) == 158
     socket_polys = np.concatenate([model.component(n).poly_index
@@ -70,7 +71,7 @@ def test_model_structure(model):
         if c.name not in ("mouth_socket", "eye_socket_left", "eye_socket_right"):
             assert c.polys[c.polys >= 0].min() >= kit.SKIN_VERTS  # only the sockets share skin vertices
     assert len(model.twins) == 365 and np.allclose(model.neutral[model.twins], model.neutral[model.twin_skin],
-                                                   atol=fit_mod.TWIN_MM)
+                                                   atol=TWIN_MM)
     for c in model.components:  # every corner has a UV inside its material image
         assert c.uvs.min() >= 0 and c.uvs.max() <= 1 and (c.poly_uvs >= 0).sum() == (c.polys >= 0).sum()
     # The left eye is the subject's left (+x); gaze axes point forward.
@@ -102,7 +103,7 @@ def test_fit_on_kit_identity(model, kit_identity):
 
 def test_seam_is_shared_vertices(model, skin):
     head = complete_head(model, skin)
-    assert head.verts.shape == (fit_mod.KIT_VERTS, 3)
+    assert head.verts.shape == (KIT_VERTS, 3)
     assert head.lip_push_mm == 0.0  # moving the teeth back was enough here
     assert np.array_equal(head.verts[: kit.SKIN_VERTS], skin)  # the skin is kept bit for bit
     seam_corners = 0
@@ -134,13 +135,13 @@ def test_collisions_resolved(model, kit_identity):
     _, ref = kit_identity
     plain = complete_head(model, ref[: kit.SKIN_VERTS], resolve=False)
     fixed = complete_head(model, ref[: kit.SKIN_VERTS])
-    before = fit_mod.penetrations(model, plain)
-    after = fit_mod.penetrations(model, fixed)
+    before = penetrations(model, plain)
+    after = penetrations(model, fixed)
     assert before["eyelids_left"] > 0.5  # the kit's own lid margins sit inside the sclera
     for key in ("eyelids_left", "eyelids_right", "lips_teeth"):
-        assert after[key] <= fit_mod.RESOLVE_TARGET_MM + 0.1, (key, after[key])
+        assert after[key] <= collisions.RESOLVE_TARGET_MM + 0.1, (key, after[key])
     assert set(fixed.retreat_mm) == {"eyelids_left", "eyelids_right", "lips"}
-    assert all(0 <= v <= fit_mod.MAX_RETREAT_MM + 1e-9 for v in fixed.retreat_mm.values())
+    assert all(0 <= v <= collisions.MAX_RETREAT_MM + 1e-9 for v in fixed.retreat_mm.values())
 
 
 def test_lips_drawn_behind_the_teeth_are_pushed_out(model, kit_identity):
@@ -149,19 +150,19 @@ def test_lips_drawn_behind_the_teeth_are_pushed_out(model, kit_identity):
     out, only near the lips, and the seam stays shared."""
     _, ref = kit_identity
     skin = ref[: kit.SKIN_VERTS].copy()
-    rim = fit_mod._rim_vertices(model, 3)["lips"]
+    rim = contacts.rim_vertices(model, 3)["lips"]
     lower = rim[skin[rim, 1] < np.median(skin[rim, 1])]
     skin[lower, 2] -= 6.0
     plain = complete_head(model, skin, resolve=False)
-    assert fit_mod.penetrations(model, plain)["lips_teeth"] > 1.0
+    assert penetrations(model, plain)["lips_teeth"] > 1.0
     head = complete_head(model, skin)
     assert head.retreat_mm["lips"] > 1.0
     assert 0.5 < head.lip_push_mm < 6.0
-    assert fit_mod.penetrations(model, head)["lips_teeth"] <= fit_mod.RESOLVE_TARGET_MM + 0.1
+    assert penetrations(model, head)["lips_teeth"] <= collisions.RESOLVE_TARGET_MM + 0.1
     changed = np.nonzero(np.abs(head.verts[: kit.SKIN_VERTS] - skin).max(1) > 0)[0]
     near = np.zeros(kit.SKIN_VERTS, bool)
     near[rim] = True
-    adj = fit_mod._skin_adjacency(model)
+    adj = contacts.skin_adjacency(model)
     for _ in range(2):
         near |= adj @ near > 0
     assert len(changed) and near[changed].all()  # the lips and two rings around them, nothing else
@@ -173,14 +174,14 @@ def test_lip_screen_changes_nothing(model, kit_identity, monkeypatch):
     back into the teeth (the teeth retreat, a few lip vertices stay near them) the result is
     the same as testing every lip vertex."""
     _, ref = kit_identity
-    rim = fit_mod._rim_vertices(model, 3)["lips"]
+    rim = contacts.rim_vertices(model, 3)["lips"]
     screened, full = [], []
     for back in (1.0, 2.0, 3.0):
         skin = ref[: kit.SKIN_VERTS].copy()
         skin[rim, 2] -= back
         screened.append(complete_head(model, skin))
-    real = fit_mod._push_lips_out
-    monkeypatch.setattr(fit_mod, "_push_lips_out", lambda m, v, near=None: real(m, v, None))
+    real = collisions.push_lips_out
+    monkeypatch.setattr(collisions, "push_lips_out", lambda m, v, near=None: real(m, v, None))
     for back in (1.0, 2.0, 3.0):
         skin = ref[: kit.SKIN_VERTS].copy()
         skin[rim, 2] -= back
@@ -195,7 +196,7 @@ def test_resolve_bounds_skip_nothing_that_matters(model, kit_identity, monkeypat
     piece moved since + BOUND_SLACK_MM) can still reach the target: on eyes and lips drawn into
     the pieces (several steps each), the heads equal those of re-measuring every point."""
     _, ref = kit_identity
-    rims = fit_mod._rim_vertices(model, 3)
+    rims = contacts.rim_vertices(model, 3)
     skins = []
     for back in (1.5, 3.0):
         skin = ref[: kit.SKIN_VERTS].copy()
@@ -203,7 +204,7 @@ def test_resolve_bounds_skip_nothing_that_matters(model, kit_identity, monkeypat
         skin[rims["eyelids_left"], 2] -= back / 2
         skins.append(skin)
     bounded = [complete_head(model, s) for s in skins]
-    monkeypatch.setattr(fit_mod, "BOUND_SLACK_MM", 1e9)  # every bound reaches: every point re-measured
+    monkeypatch.setattr(collisions, "BOUND_SLACK_MM", 1e9)  # every bound reaches: every point re-measured
     full = [complete_head(model, s) for s in skins]
     assert any(h.retreat_mm["lips"] > 1.0 for h in full) and any(h.retreat_mm["eyelids_left"] > 0.5 for h in full)
     for a, b in zip(bounded, full):
@@ -334,7 +335,7 @@ def test_head_expression_deltas(model):
     assert [n for n, _ in deltas] == [n for n, _ in skin_only]
     by = dict(deltas)
     for (name, d), (_, s) in zip(deltas, skin_only):
-        assert d.shape == (fit_mod.KIT_VERTS, 3) and d.dtype == np.float32
+        assert d.shape == (KIT_VERTS, 3) and d.dtype == np.float32
         assert np.array_equal(d[: kit.SKIN_VERTS], s), name
     n = model.neutral
     up = model.component("teeth_upper").vertex_range
@@ -455,15 +456,15 @@ def test_preview_colours_are_the_corner_mean_of_bilinear_samples(model, skin):
     same colours, each vertex the mean of its corners' bilinear samples."""
     from dataclasses import replace
 
-    from facegen.run import heads
+    from facegen.assets import preview
     from facegen.texture.atlas import sample_bilinear
 
     head = complete_head(model, skin)
     eyes = next(m for m in textures.interior_materials(model, 0, 3) if m.name == "eyes")
     assert eyes.image is not None and np.array_equal(_decode_png(eyes.texture_png), eyes.image)
     comp = model.component("eyeball_right")
-    own, colours = heads._map_colors(comp, eyes, len(head.verts))
-    own_png, colours_png = heads._map_colors(comp, replace(eyes, image=None), len(head.verts))
+    own, colours = preview.map_colors(comp, eyes)
+    own_png, colours_png = preview.map_colors(comp, replace(eyes, image=None))
     assert np.array_equal(own, own_png) and np.allclose(colours, colours_png, atol=1e-12)
     corners = comp.polys >= 0
     v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]

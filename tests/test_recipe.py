@@ -13,7 +13,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from facegen.commands.main import main
+from facegen.commands import main
 from facegen.core.errors import BadInputError
 from facegen.run.recipe import item_spec, parse_recipe, spec_hash
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from facegen.commands.main import main
+from facegen.commands import main
 from facegen.io.modelstore import resolve_model
 from facegen.io.obj import read_obj
 from facegen.shape.load import DEFAULT_SHAPE_MODEL

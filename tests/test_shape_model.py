@@ -218,7 +218,7 @@ def test_two_process_ddp_run(tiny, tmp_path):
 def test_eval_recon_reproduces_the_recorded_figures(trained, tiny, tmp_path):
     from click.testing import CliRunner
 
-    from facegen.commands.main import main
+    from facegen.commands import main
 
     ds, _ = tiny
     out = tmp_path / "recon.json"
@@ -251,7 +251,7 @@ def test_exported_half_model_decodes_like_the_full_one(trained, tiny, tmp_path):
 def test_train_refuses_bad_input(tiny, tmp_path):
     from click.testing import CliRunner
 
-    from facegen.commands.main import main
+    from facegen.commands import main
 
     ds, _ = tiny
     missing = CliRunner().invoke(main, ["train", "shape", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
@@ -283,7 +283,7 @@ def test_standardizing_the_latent_keeps_reconstructions(trained, tiny):
 def test_the_fitted_prior_matches_the_training_latents_and_export_keeps_it(trained, tiny, tmp_path):
     from click.testing import CliRunner
 
-    from facegen.commands.main import main
+    from facegen.commands import main
     from facegen.io.checkpoint import read_config
     from facegen.shape.partvae import fit_prior
     from facegen.shape.sample import sample_latents

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from facegen.commands.texture import register
 from facegen.io.checkpoint import save_checkpoint
 from facegen.io.images import read_image, write_image
-from facegen.texture.albedo import from_srgb8
+from facegen.texture.pixels import from_srgb8
 from facegen.texture.upscaler import Upscaler, UpscalerConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -67,7 +67,7 @@ def test_register_adds_every_command_and_each_has_help():
 
 
 def test_register_on_the_real_cli():
-    from facegen.commands.main import main
+    from facegen.commands import main
 
     register(main)
     assert "sample" in main.commands["texture"].commands

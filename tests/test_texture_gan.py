@@ -25,7 +25,7 @@ TINY = GanConfig(height=16, width=32, z_dim=8, w_dim=8, mapping_layers=2, channe
 
 
 def fake_albedo_set(path, count: int = 4, tile_px: int = 16, stack_px: int | None = None, seed: int = 0):
-    """An albedo set of smooth random atlases, written like facegen.texture.albedo does."""
+    """An albedo set of smooth random atlases, written like facegen.texture.albedoset does."""
     rng = np.random.default_rng(seed)
     path.mkdir(parents=True)
     items, stack = [], []

@@ -13,7 +13,8 @@ import torch
 from facegen.core.errors import BadInputError
 from facegen.io.checkpoint import save_checkpoint
 from facegen.texture import evaluate as ev
-from facegen.texture.albedo import downsample_atlas, from_srgb8, load_albedo_set, to_srgb8
+from facegen.texture.albedoset import load_albedo_set
+from facegen.texture.pixels import downsample_atlas, from_srgb8, to_srgb8
 from facegen.texture.sample import load_upscaler
 from facegen.texture.train_upscaler import (
     UpscalerTrainConfig,

@@ -13,6 +13,9 @@ Conventions (docs/assets-format.md):
 The GLB container is written by hand (a JSON chunk and a BIN chunk, 4-byte aligned): the
 format is small, it keeps facegen free of another dependency and makes the bytes depend only
 on the inputs (no timestamps; the JSON is built in a fixed order).
+
+What every asset of a model shares (seam split, OBJ face lines, glTF statics) comes in a
+layout (facegen.assets.layout) built once per model; without one a writer builds its own.
 """
 
 from __future__ import annotations
@@ -24,16 +27,20 @@ import re
 import struct
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..core.errors import BadInputError
 from ..core.head import ALPHA_MODES, MATERIAL, ROUGHNESS, Material
 from ..io.atomic import atomic_write_bytes
-from ..io.obj import face_lines, fixed_lines, mtl_bytes, triangulate
+from ..io.obj import fixed_lines, mtl_bytes
 from ..meshops.geometry import check_finite
 from ..meshops.normals import incidence, unit_normals, vertex_normals
+from .layout import HeadLayout, SkinLayout, head_layout, head_obj_faces, shaded_tris, skin_layout
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 MM_TO_M = 0.001
 FORMATS = ("obj", "glb")
@@ -52,28 +59,7 @@ _CHUNK_JSON, _CHUNK_BIN = 0x4E4F534A, 0x004E4942  # b"JSON", b"BIN\0"
 # --------------------------------------------------------------------------- geometry
 
 
-def split_seams(template) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One output vertex per distinct (vertex, uv) corner pair, so UV seams are split.
-
-    Returns (vert_index (N,) int64 template vertex of each output vertex, uv (N, 2) float64
-    template UDIM coordinates, tris (T, 3) int64 into the output vertices). Output vertices
-    are sorted by (vertex, uv index); triangle k is ``template.tris[k]``, i.e.
-    ``vert_index[tris] == template.tris``. Vertices no polygon uses are dropped.
-    """
-    polys = np.asarray(template.polys)
-    poly_uvs = np.asarray(template.poly_uvs)
-    used = polys >= 0
-    # key = vertex * U + uv is ordered exactly as the pair (vertex, uv index).
-    n_uv = len(template.uvs)
-    keys = polys[used] * n_uv + poly_uvs[used]
-    uniq, inverse = np.unique(keys, return_inverse=True)
-    corners = np.full(polys.shape, -1, dtype=np.int64)
-    corners[used] = inverse.ravel()
-    tris = triangulate(corners)
-    return uniq // n_uv, np.asarray(template.uvs, dtype=np.float64)[uniq % n_uv], tris
-
-
-def _checked_verts(template, verts_mm, key: str) -> np.ndarray:
+def _checked_verts(template: Template, verts_mm, key: str) -> np.ndarray:
     """(V, 3) float64 or BadInputError naming ``key``: wrong shape, NaN or inf."""
     from ..meshops.geometry import checked_points
 
@@ -106,7 +92,7 @@ def _named_targets(morph_targets):
         yield i, name, delta
 
 
-def _checked_targets(template, morph_targets) -> list[tuple[str, np.ndarray]]:
+def _checked_targets(template: Template, morph_targets) -> list[tuple[str, np.ndarray]]:
     return [(name, _checked_verts(template, delta, f"morph_targets[{i}] '{name}'"))
             for i, name, delta in _named_targets(morph_targets)]
 
@@ -139,27 +125,29 @@ def _checked_target(folder, asset_id: str, formats, albedo_png: bytes):
     return folder, asset_id, formats, _checked_png(albedo_png)
 
 
-def obj_asset_bytes(template, verts_mm, *, asset_id: str, header_lines: Sequence[str] = ()) -> tuple[bytes, bytes]:
+def _skin_layout_for(template: Template, layout: SkinLayout | None) -> SkinLayout:
+    """``layout`` when it was built for ``template``, a new one when None."""
+    if layout is None:
+        return skin_layout(template)
+    if layout.template is not template:
+        raise BadInputError(f"was built for another template than '{template.name}'", key="layout")
+    return layout
+
+
+def obj_asset_bytes(template: Template, verts_mm, *, asset_id: str, header_lines: Sequence[str] = (),
+                    layout: SkinLayout | None = None) -> tuple[bytes, bytes]:
     """(OBJ bytes, MTL bytes) of one face: quads, mm, atlas-image ``vt`` (u / 2, v).
 
     The OBJ says ``mtllib <id>.mtl`` and ``usemtl skin``; the MTL's ``map_Kd`` is
     ``<id>_albedo.png``. ``header_lines`` are appended to the ``#`` header (units and axes
-    are always stated).
+    are always stated). ``layout``: the template's skin_layout, when the caller keeps one.
     """
     asset_id = _checked_id(asset_id)
     v = _checked_verts(template, verts_mm, "verts_mm")
     text = "".join(f"# {line}\n" if line else "#\n" for line in _header(asset_id, header_lines).splitlines())
     text += f"mtllib {asset_id}.mtl\n"
-    obj = text.encode("utf-8") + fixed_lines("v", v) + _per_components(_skin_obj_tail, template)
+    obj = text.encode("utf-8") + fixed_lines("v", v) + _skin_layout_for(template, layout).obj_tail
     return obj, mtl_bytes(MATERIAL, f"{asset_id}_albedo.png")
-
-
-def _skin_obj_tail(template) -> bytes:
-    """What follows a face's ``v`` lines in its OBJ (topology only): ``vt`` (u / 2, v),
-    ``usemtl skin`` and the ``f v/vt`` lines, as obj_bytes writes them."""
-    uv = np.asarray(template.uvs, dtype=np.float64) * np.array([0.5, 1.0])
-    text = fixed_lines("vt", uv).decode("ascii") + f"usemtl {MATERIAL}\n"
-    return (text + face_lines(template.polys, template.poly_uvs, {}, MATERIAL)).encode("ascii")
 
 
 # --------------------------------------------------------------------------- glTF
@@ -206,7 +194,8 @@ def _vec_accessor(buf: _Buffer, accessors: list, data: np.ndarray, *, bounds: bo
     return len(accessors) - 1
 
 
-def glb_bytes(template, verts_mm, albedo_png: bytes, *, name: str, morph_targets=None) -> bytes:
+def glb_bytes(template: Template, verts_mm, albedo_png: bytes, *, name: str, morph_targets=None,
+              layout: SkinLayout | None = None) -> bytes:
     """A glTF 2.0 binary of one face: one mesh, one triangle primitive, the PNG embedded.
 
     POSITION in metres (float32, min/max), NORMAL (unit, area-weighted over the unsplit mesh),
@@ -215,12 +204,14 @@ def glb_bytes(template, verts_mm, albedo_png: bytes, *, name: str, morph_targets
 
     morph_targets: optional [(name, delta_mm (V, 3))] per template vertex; each becomes a morph
     target of POSITION deltas in metres (with min/max), mesh.weights all 0 and the names in
-    mesh.extras.targetNames. Same inputs give the same bytes.
+    mesh.extras.targetNames. ``layout``: the template's skin_layout, when the caller keeps one.
+    Same inputs give the same bytes.
     """
     v = _checked_verts(template, verts_mm, "verts_mm")
     png = _checked_png(albedo_png)
     targets = _checked_targets(template, morph_targets)
-    vert_index, uv, tris = _per_components(split_seams, template)
+    skin = _skin_layout_for(template, layout)
+    vert_index, uv, tris = skin.vert_index, skin.uv, skin.tris
 
     # Normals on the unsplit mesh, then copied to every split copy: no crease along UV seams.
     normals = vertex_normals(v, np.asarray(template.tris)).astype(np.float64)[vert_index]
@@ -297,13 +288,14 @@ def _glb_container(doc: dict, binary: bytes) -> bytes:
 def write_asset(
     folder: str | os.PathLike,
     asset_id: str,
-    template,
+    template: Template,
     verts_mm,
     albedo_png: bytes,
     *,
     header_lines: Sequence[str] = (),
     morph_targets=None,
     formats: Sequence[str] = FORMATS,
+    layout: SkinLayout | None = None,
 ) -> dict[str, str]:
     """Write one face's files into the existing ``folder``; returns {file name: sha256 hex}.
 
@@ -311,16 +303,19 @@ def write_asset(
     ``<id>_albedo.png`` (either). Every file is encoded before the first is written, so bad
     input (NaN or inf, wrong vertex count, non-PNG texture) raises BadInputError naming the key
     and writes nothing; each write is atomic. The caller stages the folder (atomic_dir).
-    Morph targets go into the .glb only.
+    Morph targets go into the .glb only. ``layout``: the template's skin_layout (load_models
+    keeps one per model); without it one is built here.
     """
     folder, asset_id, formats, png = _checked_target(folder, asset_id, formats, albedo_png)
+    layout = _skin_layout_for(template, layout)
     files: dict[str, bytes] = {f"{asset_id}_albedo.png": png}
     if "obj" in formats:
-        obj, mtl = obj_asset_bytes(template, verts_mm, asset_id=asset_id, header_lines=header_lines)
+        obj, mtl = obj_asset_bytes(template, verts_mm, asset_id=asset_id, header_lines=header_lines, layout=layout)
         files[f"{asset_id}.mtl"] = mtl
         files[f"{asset_id}.obj"] = obj
     if "glb" in formats:
-        files[f"{asset_id}.glb"] = glb_bytes(template, verts_mm, png, name=asset_id, morph_targets=morph_targets)
+        files[f"{asset_id}.glb"] = glb_bytes(template, verts_mm, png, name=asset_id, morph_targets=morph_targets,
+                                             layout=layout)
     for file_name, data in files.items():  # texture and MTL before the OBJ that refers to them
         atomic_write_bytes(folder / file_name, data)
     return {file_name: hashlib.sha256(files[file_name]).hexdigest() for file_name in sorted(files)}
@@ -334,22 +329,6 @@ def write_asset(
 # ``poly_uvs`` (F, 4). Components may share vertices (the sockets use the skin's seam vertices).
 
 
-_DIGESTS: dict = {}
-
-
-def sha256_hex(data: bytes) -> str:
-    """hashlib.sha256(data).hexdigest(), kept for the last few bytes objects seen: the
-    interior's static maps are the same object in every head."""
-    hit = _DIGESTS.get(id(data))
-    if hit is not None and hit[0] is data:
-        return hit[1]
-    digest = hashlib.sha256(data).hexdigest()
-    if len(_DIGESTS) >= 16:
-        _DIGESTS.pop(next(iter(_DIGESTS)))
-    _DIGESTS[id(data)] = (data, digest)  # holding data keeps its id its own
-    return digest
-
-
 def _checked_head(head, key: str = "head") -> np.ndarray:
     try:
         v = np.asarray(head.verts, dtype=np.float64)
@@ -359,15 +338,17 @@ def _checked_head(head, key: str = "head") -> np.ndarray:
     if v.ndim != 2 or v.shape[1] != 3 or not comps:
         raise BadInputError(f"verts of shape {v.shape} and {len(comps)} components", key=key)
     check_finite(v, f"{key}.verts")
-    if _per_components(_top_vertex, comps) >= len(v):
-        for c in comps:
-            if np.asarray(c.polys).max(initial=-1) >= len(v):
-                raise BadInputError(f"component '{c.name}' refers to a vertex beyond {len(v) - 1}", key=key)
+    for c in comps:
+        if np.asarray(c.polys).max(initial=-1) >= len(v):
+            raise BadInputError(f"component '{c.name}' refers to a vertex beyond {len(v) - 1}", key=key)
     return v
 
 
-def _top_vertex(components: tuple) -> int:
-    return max(int(np.asarray(c.polys).max(initial=-1)) for c in components)
+def _fitting(layout: HeadLayout | None, comps: tuple, n_verts: int) -> HeadLayout | None:
+    """``layout`` when it was built for these components and vertex count (else BadInputError)."""
+    if layout is not None and not (layout.fits(comps) and layout.n_verts == n_verts):
+        raise BadInputError("was built for another model's components", key="layout")
+    return layout
 
 
 def _checked_materials(head, materials, albedo_png) -> dict[str, Material]:
@@ -387,49 +368,6 @@ def _checked_materials(head, materials, albedo_png) -> dict[str, Material]:
     if missing:
         raise BadInputError(f"no material given for {missing}", key="materials")
     return out
-
-
-def _head_layout(components: tuple) -> tuple:
-    return _per_components(_head_layout_uncached, components)
-
-
-def _head_layout_uncached(components: tuple) -> tuple:
-    """Per component: (vert_index, uv, tris) of its seam-split vertices (split_seams), cached
-    per components tuple (a model's components are shared by all its heads)."""
-    out = []
-    for c in components:
-        out.append(split_seams(SimpleNamespace(polys=c.polys, poly_uvs=c.poly_uvs, uvs=c.uvs)))
-    return tuple(out)
-
-
-def _head_glb_statics(components: tuple) -> tuple:
-    """Per component: the glTF bytes that do not depend on the head: TEXCOORD_0 (u, 1 - v)
-    float32, and the indices (uint16 when they fit, else uint32) with their componentType."""
-    out = []
-    for vert_index, uv, tris in _head_layout(components):
-        small = len(vert_index) <= 0xFFFF
-        out.append((np.ascontiguousarray(np.stack([uv[:, 0], 1.0 - uv[:, 1]], 1), dtype="<f4").tobytes(),
-                    tris.astype("<u2" if small else "<u4").tobytes(), _UINT16 if small else _UINT32))
-    return tuple(out)
-
-
-def _head_obj_faces(components: tuple) -> bytes:
-    return _per_components(_head_obj_faces_uncached, components)
-
-
-def _head_obj_faces_uncached(components: tuple) -> bytes:
-    """The OBJ's ``vt`` lines, then per component ``g <name>``, ``usemtl <material>`` and its
-    ``f v/vt`` lines in polygon order (everything but the positions; cached per components)."""
-    vt = []
-    faces = []
-    offset = 0
-    for c in components:
-        uv = np.asarray(c.uvs, dtype=np.float64)
-        vt.append(fixed_lines("vt", uv).decode("ascii"))
-        uvs = np.where(np.asarray(c.poly_uvs) >= 0, np.asarray(c.poly_uvs, dtype=np.int64) + offset, -1)
-        faces.append(face_lines(c.polys, uvs, {0: c.name}, c.material))
-        offset += len(uv)
-    return ("".join(vt) + "".join(faces)).encode("ascii")
 
 
 def _head_header(asset_id: str, header_lines: Iterable[str], materials: dict[str, Material]) -> str:
@@ -461,71 +399,52 @@ def _mtl_head(asset_id: str, materials: dict[str, Material], used: Sequence[str]
 
 
 def head_obj_bytes(head, *, asset_id: str, materials: Sequence[Material] = (), albedo_png: bytes | None = None,
-                   header_lines: Sequence[str] = ()) -> tuple[bytes, bytes]:
+                   header_lines: Sequence[str] = (), layout: HeadLayout | None = None) -> tuple[bytes, bytes]:
     """(OBJ bytes, MTL bytes) of a complete head: every vertex in order (mm, 6 decimals), one
     ``g <component>`` + ``usemtl <material>`` per component, its quads and triangles as they
     are; the MTL has one material per name used, ``map_Kd`` (and ``map_d`` for alpha) naming
     ``<id>_<material>.png`` (``<id>_albedo.png`` for the skin). ``albedo_png`` makes the skin
-    material when ``materials`` has none named 'skin'."""
+    material when ``materials`` has none named 'skin'. ``layout``: the model's head_layout,
+    when the caller keeps one."""
     asset_id = _checked_id(asset_id)
     v = _checked_head(head)
     mats = _checked_materials(head, materials, albedo_png)
     comps = tuple(head.components)
+    layout = _fitting(layout, comps, len(v))
+    faces = layout.obj_faces if layout is not None else head_obj_faces(comps)
     used = list(dict.fromkeys(c.material for c in comps))
     text = "".join(f"# {line}\n" if line else "#\n" for line in _head_header(asset_id, header_lines, {
         n: mats[n] for n in used}).splitlines())
     text += f"mtllib {asset_id}.mtl\n"
-    return text.encode("utf-8") + fixed_lines("v", v) + _head_obj_faces(comps), _mtl_head(asset_id, mats, used)
+    return text.encode("utf-8") + fixed_lines("v", v) + faces, _mtl_head(asset_id, mats, used)
 
 
-def head_normals(head) -> np.ndarray:
-    """(V, 3) float64 unit vertex normals of a complete head, as its glTF carries them."""
-    return _head_normals(head, _checked_head(head), tuple(head.components))
+def head_normals(head, layout: HeadLayout | None = None) -> np.ndarray:
+    """(V, 3) float64 unit vertex normals of a complete head, as its glTF carries them;
+    ``layout``: the model's head_layout, when the caller keeps one."""
+    v = _checked_head(head)
+    comps = tuple(head.components)
+    return _head_normals(head, v, comps, _fitting(layout, comps, len(v)))
 
 
-def _head_normals(head, v: np.ndarray, comps: tuple) -> np.ndarray:
+def _head_normals(head, v: np.ndarray, comps: tuple, layout: HeadLayout | None) -> np.ndarray:
     """unit_normals of the whole head, but a rigid piece (a component with ``rest_normals``,
     its normals in its own frame, and its (R, t) in ``head.rigid``; no other component uses its
-    vertices) takes those turned by R: about a third of a complete head's triangles are rigid."""
+    vertices) takes those turned by R: about a third of a complete head's triangles are rigid.
+    The layout holds the other pieces' triangles and incidence when the head turns the same."""
     rigid = getattr(head, "rigid", None) or {}
     fixed = [c for c in comps if getattr(c, "rest_normals", None) is not None and c.name in rigid]
-    shaded = tuple(c for c in comps if c not in fixed)
-    normals = unit_normals(v, _head_tris(shaded), _per_components(_head_incidence, (shaded, len(v))))
+    turned = frozenset(c.name for c in fixed)
+    if layout is not None and layout.turned == turned:
+        tris, inc = layout.shaded_tris, layout.shaded_incidence
+    else:
+        tris = shaded_tris(comps, turned)
+        inc = incidence(tris, len(v))  # the same sums as the layout's (normal_sums without one rounds differently)
+    normals = unit_normals(v, tris, inc)
     for c in fixed:
         a, b = c.vertex_range
         normals[a : b + 1] = c.rest_normals @ np.asarray(rigid[c.name][0], dtype=np.float64).T
     return normals
-
-
-def _head_tris(components: tuple) -> np.ndarray:
-    return _per_components(_head_tris_uncached, components)
-
-
-def _head_tris_uncached(components: tuple) -> np.ndarray:
-    return np.concatenate([triangulate(np.asarray(c.polys)) for c in components])
-
-
-def _head_incidence(key: tuple):
-    components, n_verts = key
-    return incidence(_head_tris(components), n_verts)
-
-
-_COMPONENT_CACHE: dict = {}
-
-
-def _per_components(fn, components):
-    """fn(components), kept for the last few component tuples or templates (a model's are shared
-    by all its heads; unhashable stand-ins are computed every time)."""
-    try:
-        key = (fn.__name__, components)
-        hash(key)
-    except TypeError:
-        return fn(components)
-    if key not in _COMPONENT_CACHE:
-        if len(_COMPONENT_CACHE) >= 24:
-            _COMPONENT_CACHE.pop(next(iter(_COMPONENT_CACHE)))
-        _COMPONENT_CACHE[key] = fn(components)
-    return _COMPONENT_CACHE[key]
 
 
 def _checked_head_targets(n_verts: int, morph_targets) -> list[tuple[str, np.ndarray]]:
@@ -544,7 +463,8 @@ TARGET_EPS_MM = 1e-4  # a component's morph target is written when some vertex m
 
 
 def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albedo_png: bytes | None = None,
-                   morph_targets=None, normals: np.ndarray | None = None) -> bytes:
+                   morph_targets=None, normals: np.ndarray | None = None,
+                   layout: HeadLayout | None = None) -> bytes:
     """A glTF 2.0 binary of a complete head: a root node ``name`` with one child node and one
     mesh per component, each a triangle primitive with its own seam-split vertices (POSITION in
     metres with min/max, NORMAL of the unsplit whole head, TEXCOORD_0 = (u, 1 - v) of its
@@ -554,16 +474,16 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
     morph_targets: optional [(name, delta_mm (V, 3))] on the head's vertices; a component gets
     the targets that move it (any vertex by more than TARGET_EPS_MM), named in its
     mesh.extras.targetNames, weights 0. ``normals``: head_normals(head) when the caller has
-    them already (a thumbnail shades with the same). Same inputs give the same bytes.
+    them already (a thumbnail shades with the same). ``layout``: the model's head_layout (else
+    one is built here). Same inputs give the same bytes.
     """
     v = _checked_head(head)
     mats = _checked_materials(head, materials, albedo_png)
     targets = _checked_head_targets(len(v), morph_targets)
     comps = tuple(head.components)
-    layouts = _head_layout(comps)
-    statics = _per_components(_head_glb_statics, comps)
+    layout = _fitting(layout, comps, len(v)) or head_layout(comps, len(v))
     if normals is None:
-        normals_all = _head_normals(head, v, comps)
+        normals_all = _head_normals(head, v, comps, layout)
     else:
         normals_all = np.asarray(normals, dtype=np.float64)
         if normals_all.shape != v.shape:
@@ -594,20 +514,21 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
         material_docs.append(doc_m)
 
     meshes, nodes = [], [{"name": name, "children": list(range(1, len(comps) + 1))}]
-    for c, (vert_index, uv, tris), (uv_bytes, index_bytes, index_type) in zip(comps, layouts, statics):
+    for c, part in zip(comps, layout.parts):
         m = mats[c.material]
+        vert_index = part.vert_index
         attributes = {
             "POSITION": _vec_accessor(buf, accessors, v[vert_index] * MM_TO_M, bounds=True),
             "NORMAL": _vec_accessor(buf, accessors, normals_all[vert_index], bounds=False),
         }
         if m.texture_png is not None:
-            accessors.append({"bufferView": buf.add(uv_bytes, _ARRAY_BUFFER), "componentType": _FLOAT,
-                              "count": len(uv), "type": "VEC2"})
+            accessors.append({"bufferView": buf.add(part.texcoord, _ARRAY_BUFFER), "componentType": _FLOAT,
+                              "count": len(part.uv), "type": "VEC2"})
             attributes["TEXCOORD_0"] = len(accessors) - 1
         accessors.append({
-            "bufferView": buf.add(index_bytes, _ELEMENT_ARRAY_BUFFER),
-            "componentType": index_type,
-            "count": int(tris.size),
+            "bufferView": buf.add(part.indices, _ELEMENT_ARRAY_BUFFER),
+            "componentType": _UINT16 if part.small_indices else _UINT32,
+            "count": int(part.tris.size),
             "type": "SCALAR",
         })
         primitive = {"attributes": attributes, "indices": len(accessors) - 1, "material": used.index(c.material),
@@ -652,6 +573,7 @@ def write_head_asset(
     morph_targets=None,
     formats: Sequence[str] = FORMATS,
     normals: np.ndarray | None = None,
+    layout: HeadLayout | None = None,
 ) -> dict[str, str]:
     """write_asset for a complete head (facegen.interior.complete_head): returns {file: sha256}.
 
@@ -659,11 +581,15 @@ def write_head_asset(
     ``<id>_<material>.png`` (``<id>_albedo.png`` for the skin's ``albedo_png``). Everything is
     encoded before the first write (bad input raises BadInputError naming the key and writes
     nothing); each write is atomic, maps and MTL before the OBJ. Morph targets go into the .glb.
+    ``layout``: the model's head_layout (load_models keeps one per model); without it one is
+    built here.
     """
     folder, asset_id, formats, png = _checked_target(folder, asset_id, formats, albedo_png)
-    _checked_head(head)
+    v = _checked_head(head)
     mats = _checked_materials(head, materials, png)
-    used = list(dict.fromkeys(c.material for c in head.components))
+    comps = tuple(head.components)
+    layout = _fitting(layout, comps, len(v)) or head_layout(comps, len(v))
+    used = list(dict.fromkeys(c.material for c in comps))
     files: dict[str, bytes] = {}
     for mname in used:
         m = mats[mname]
@@ -671,12 +597,13 @@ def write_head_asset(
             files[m.file_name(asset_id)] = m.texture_png
     mat_list = [mats[n] for n in used]
     if "obj" in formats:
-        obj, mtl = head_obj_bytes(head, asset_id=asset_id, materials=mat_list, header_lines=header_lines)
+        obj, mtl = head_obj_bytes(head, asset_id=asset_id, materials=mat_list, header_lines=header_lines,
+                                  layout=layout)
         files[f"{asset_id}.mtl"] = mtl
         files[f"{asset_id}.obj"] = obj
     if "glb" in formats:
         files[f"{asset_id}.glb"] = head_glb_bytes(head, name=asset_id, materials=mat_list, morph_targets=morph_targets,
-                                                  normals=normals)
+                                                  normals=normals, layout=layout)
     for file_name, data in files.items():  # maps and MTL before the OBJ that refers to them
         atomic_write_bytes(folder / file_name, data)
-    return {file_name: sha256_hex(files[file_name]) for file_name in sorted(files)}
+    return {file_name: layout.digest(files[file_name]) for file_name in sorted(files)}

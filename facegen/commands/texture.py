@@ -1,12 +1,8 @@
-"""Click commands for textures, attached to the facegen CLI by :func:`register`.
+"""The texture side's commands: `facegen data albedo`, `data import-albedo`, `train texture`,
+`train upscaler`, `eval texture` and the `texture` group with `texture sample` (docs/textures.md).
 
-    from facegen.commands.main import main
-    from facegen.commands.texture import register
-    register(main)
-
-adds ``data albedo``, ``data import-albedo``, ``train texture``, ``train upscaler``,
-``eval texture`` and the ``texture`` group with ``texture sample``. Errors follow the CLI's
-rules (facegen.core.errors): one line naming the file and key, exit 2 bad input, 3 missing, 4 write.
+They sit beside the shape commands in the data, train and eval groups; :func:`register` puts
+them there (facegen.commands does it for the real CLI).
 """
 
 from __future__ import annotations
@@ -22,319 +18,325 @@ def _train_size(value: int) -> int | None:
     return None if value == 0 else value
 
 
+@click.command("albedo")
+@click.option("--count", type=click.IntRange(min=1), required=True, help="Number of maps N.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Set seed S.")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Albedo set folder to create.")
+@click.option("--size", type=click.IntRange(min=16), default=1024, show_default=True,
+              help="Tile size in px: atlases are 2 x SIZE wide, SIZE high.")
+@click.option("--train-size", type=click.IntRange(min=0), default=128, show_default=True,
+              help="Also store all maps at this tile size in train_<px>.npy for GAN training (0: none).")
+@click.option("--no-detail", is_flag=True, help="Leave out pores, freckles and moles.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing set at --out.")
+@click.option("--picture", type=click.Path(dir_okay=False), help="Also write a PNG sheet of the first 4 maps and heads.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@user_errors
+def data_albedo(count, seed, out, size, train_size, no_detail, overwrite, picture, src):
+    """Make N procedural albedo atlases (chromophore skin model; docs/textures.md).
+
+    Map i depends only on (seed, i): a larger --count extends a smaller one.
+
+    \b
+    Examples:
+      facegen data albedo --count 300 --seed 0 --out data/albedo
+      facegen data albedo --count 8 --size 256 --train-size 64 --out data/albedo-small
+    """
+    from ..template import load_template
+    from ..texture import AlbedoOptions, albedo_picture, write_albedo_set
+
+    template = load_template(src)
+    options = AlbedoOptions(detail=not no_detail)
+    ds = write_albedo_set(template, count, seed, out, tile_px=size, options=options, overwrite=overwrite,
+                          train_px=_train_size(train_size))
+    click.echo(f"wrote {len(ds)} albedo atlases of {2 * size}x{size} to {out}"
+               + (f" (+ train_{train_size}.npy)" if train_size else ""))
+    if picture:
+        from ..io.images import write_image
+
+        write_image(picture, albedo_picture(template, seed, tuple(range(min(4, count))), options=options))
+        click.echo(f"wrote {picture}")
+
+
+@click.command("import-albedo")
+@click.argument("folder", type=click.Path())
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Albedo set folder to create.")
+@click.option("--size", type=click.IntRange(min=4), help="Required tile size in px (default: that of the first map).")
+@click.option("--train-size", type=click.IntRange(min=0), default=128, show_default=True,
+              help="Also store all maps at this tile size in train_<px>.npy (0: none).")
+@click.option("--overwrite", is_flag=True, help="Replace an existing set at --out.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@user_errors
+def data_import_albedo(folder, out, size, train_size, overwrite, src):
+    """Import a studio's albedo atlases (every .png / .exr / .tif / .tiff in FOLDER).
+
+    Each map must be RGB or RGBA, in the template's UV layout (two UDIM tiles side by side,
+    width = 2 x height), all the same size. Integer images are sRGB; float images (EXR) are
+    linear. A bad file is refused, naming it, and nothing is written.
+
+    \b
+    Examples:
+      facegen data import-albedo scans/albedo --out data/studio-albedo
+      facegen data import-albedo scans/albedo --size 2048 --out data/studio-albedo
+    """
+    from ..template import load_template
+    from ..texture.albedo_import import import_albedo
+
+    template = load_template(src)
+    ds = import_albedo(folder, out, template, tile_px=size, overwrite=overwrite, train_px=_train_size(train_size))
+    click.echo(f"imported {len(ds)} albedo atlases of {2 * ds.tile_px}x{ds.tile_px} to {out}")
+
+
+@click.command("texture")
+@click.option("--data", type=click.Path(), required=True, help="Albedo set (facegen data albedo / import-albedo).")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Run / model folder, e.g. models/NAME.")
+@click.option("--height", type=click.IntRange(min=8), default=128, show_default=True,
+              help="GAN tile size (atlas HEIGHT x 2 HEIGHT); the set must have (or be shrunk to) it.")
+@click.option("--latent", type=click.IntRange(min=2), default=128, show_default=True, help="z and w size.")
+@click.option("--mapping-layers", type=click.IntRange(min=1), default=4, show_default=True)
+@click.option("--channel-base", type=click.IntRange(min=8), default=2048, show_default=True)
+@click.option("--channel-max", type=click.IntRange(min=4), default=128, show_default=True)
+@click.option("--kimg", type=click.FloatRange(min=0, min_open=True), default=500.0, show_default=True,
+              help="Stop after this many thousand real images.")
+@click.option("--minutes", type=click.FloatRange(min=0, min_open=True), help="Stop after this much wall time.")
+@click.option("--batch-size", type=click.IntRange(min=2), default=16, show_default=True)
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=0.0025, show_default=True)
+@click.option("--gamma", type=click.FloatRange(min=0), default=0.5, show_default=True, help="R1 weight.")
+@click.option("--ada/--no-ada", default=True, show_default=True, help="Adaptive discriminator augmentation.")
+@click.option("--ada-target", type=click.FloatRange(0, 1), default=0.6, show_default=True)
+@click.option("--ada-kimg", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
+              help="Thousand images for p to move by 1.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--mean-base", is_flag=True,
+              help="Generate maps as the training maps' mean plus what the network adds (docs/textures.md).")
+@click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
+@click.option("--sample-minutes", type=click.FloatRange(min=0), default=5.0, show_default=True)
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option("--dry-run", is_flag=True, help="Print the resolved options as JSON and stop.")
+@user_errors
+def train_texture(data, out, height, latent, mapping_layers, channel_base, channel_max, kimg, minutes, batch_size,
+                  lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, checkpoint_minutes, sample_minutes, resume,
+                  dry_run):
+    """Train the StyleGAN2-ADA-style texture generator on an albedo set.
+
+    Writes weights.safetensors + config.json (the EMA generator) every --checkpoint-minutes,
+    sample grids in samples/, log.jsonl, and a resumable training state.
+
+    \b
+    Examples:
+      facegen train texture --data data/albedo --out models/texture-gan --minutes 85
+      facegen train texture --data data/albedo --out models/texture-gan --resume --minutes 30
+    """
+    from ..texture.gan import GanConfig
+    from ..texture.train_gan import GanTrainConfig, train_texture_gan
+
+    arch = GanConfig(height=height, width=2 * height, z_dim=latent, w_dim=latent, mapping_layers=mapping_layers,
+                     channel_base=channel_base, channel_max=channel_max, mean_base=mean_base)
+    cfg = GanTrainConfig(batch_size=batch_size, lr=lr, kimg=kimg, max_minutes=minutes, r1_gamma=gamma, ada=ada,
+                         ada_target=ada_target, ada_kimg=ada_kimg, seed=seed,
+                         checkpoint_minutes=checkpoint_minutes, sample_minutes=sample_minutes)
+    if dry_run:
+        click.echo(json.dumps({"data": data, "out": out, "gan": arch.to_json(), "train": cfg.to_json()}, indent=2))
+        return
+    r = train_texture_gan(data, out, arch, cfg, resume=resume)
+    click.echo(f"step {r.get('step')}, {r.get('kimg')} kimg, augment p {r.get('augment_p', 0):.3f}; model in {out}")
+
+
+@click.command("upscaler")
+@click.option("--data", type=click.Path(), required=True, help="Albedo set with full-size maps.")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Run / model folder.")
+@click.option("--scale", type=click.Choice(["2", "4", "8"]), default="8", show_default=True)
+@click.option("--features", type=click.IntRange(min=4), default=32, show_default=True)
+@click.option("--blocks", type=click.IntRange(min=1), default=2, show_default=True, help="RRDB blocks.")
+@click.option("--steps", type=click.IntRange(min=1), default=5000, show_default=True)
+@click.option("--minutes", type=click.FloatRange(min=0, min_open=True), help="Stop after this much wall time.")
+@click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
+@click.option("--crop", type=click.IntRange(min=8), default=256, show_default=True, help="High-resolution crop, px.")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=2e-4, show_default=True)
+@click.option("--hf-weight", type=click.FloatRange(min=0), default=1.0, show_default=True,
+              help="Weight of the high-pass L1 term.")
+@click.option("--gan-weight", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Relativistic GAN loss weight (from half-way); 0 trains for PSNR only.")
+@click.option("--max-images", type=click.IntRange(min=1), default=64, show_default=True,
+              help="Maps held in memory.")
+@click.option("--layout-fraction", type=click.FloatRange(0, 1), default=0.08, show_default=True,
+              help="Share of the output texels kept in the layout detail map (the mean fine detail of "
+                   "the set's maps at each texel); 0 for none, e.g. when maps do not share one UV layout.")
+@click.option("--init", "init", help="Start from this upscaler's weights (same architecture).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
+@click.option("--dry-run", is_flag=True, help="Print the resolved options as JSON and stop.")
+@user_errors
+def train_upscaler_cmd(data, out, scale, features, blocks, steps, minutes, batch_size, crop, lr, hf_weight,
+                       gan_weight, max_images, layout_fraction, init, seed, checkpoint_minutes, resume, dry_run):
+    """Train the compact ESRGAN-style upscaler on degraded crops of an albedo set.
+
+    \b
+    Examples:
+      facegen train upscaler --data data/albedo --out models/texture-upscaler --minutes 85
+      facegen train upscaler --data data/albedo --out runs/up4 --scale 4 --steps 2000
+    """
+    from ..texture.train_upscaler import UpscalerTrainConfig, train_upscaler
+    from ..texture.upscaler import UpscalerConfig
+
+    arch = UpscalerConfig(scale=int(scale), features=features, blocks=blocks)
+    cfg = UpscalerTrainConfig(batch_size=batch_size, crop=crop, lr=lr, steps=steps, max_minutes=minutes,
+                              hf_weight=hf_weight, gan_weight=gan_weight, max_images=max_images,
+                              layout_fraction=layout_fraction, init=init, seed=seed,
+                              checkpoint_minutes=checkpoint_minutes)
+    if dry_run:
+        click.echo(json.dumps({"data": data, "out": out, "upscaler": arch.to_json(), "train": cfg.to_json()},
+                              indent=2))
+        return
+    r = train_upscaler(data, out, arch, cfg, resume=resume)
+    click.echo(f"step {r.get('step')}, L1 {r.get('l1', float('nan')):.4f}; model in {out}")
+
+
+@click.command("texture")
+@click.option("--model", "model_name", help="Texture GAN (default: the shipped texture-gan).")
+@click.option("--upscaler", "upscaler_name", help="Upscaler (default: the shipped texture-upscaler if present).")
+@click.option("--no-upscaler", is_flag=True, help="Skip the upscaler measures and upscaling.")
+@click.option("--data", type=click.Path(), required=True, help="The GAN's training albedo set.")
+@click.option("--heldout", type=click.Path(), required=True, help="An albedo set not trained on.")
+@click.option("--count", type=click.IntRange(min=2), default=200, show_default=True, help="Generated maps.")
+@click.option("--upscaler-maps", type=click.IntRange(min=1), default=8, show_default=True,
+              help="Held-out full-size maps for the upscaler measures.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the figures here as JSON.")
+@click.option("--picture", type=click.Path(dir_okay=False),
+              help="Also write a PNG: generated atlases beside training ones.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@user_errors
+def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, upscaler_maps, seed, json_out,
+                 picture, src):
+    """Fidelity, coverage, memorization, upscaler and seam measures (docs/textures.md).
+
+    \b
+    Examples:
+      facegen eval texture --data data/albedo --heldout data/albedo-heldout --json texture_eval.json
+    """
+    import numpy as np
+
+    from ..core.errors import BadInputError, MissingInputError
+    from ..io.modelstore import resolve_model
+    from ..template import load_template
+    from ..texture import from_srgb8, load_albedo_set
+    from ..texture.evaluate import seam_report, texture_report, upscaled_samples
+    from ..texture.sample import DEFAULT_UPSCALER, load_texture_gan, load_upscaler, sample_albedo
+
+    template = load_template(src)
+    G = load_texture_gan(model_name)
+    up = None
+    if not no_upscaler:
+        if upscaler_name is None:
+            try:
+                resolve_model(None, DEFAULT_UPSCALER)
+            except MissingInputError:  # no default upscaler installed: GAN-resolution measures only
+                upscaler_name = False
+        if upscaler_name is not False:
+            up = load_upscaler(upscaler_name)
+    train_set, held_set = load_albedo_set(data), load_albedo_set(heldout)
+    px = G.cfg.height
+    train = from_srgb8(np.asarray(train_set.stack(px)))
+    held = from_srgb8(np.asarray(held_set.stack(px)))
+    if len(held) < 2:
+        raise BadInputError("needs at least 2 held-out maps", path=heldout)
+    gen = sample_albedo(G, count, seed)
+    gen_full, gen_raw, held_full = None, None, None
+    if up is not None:
+        gen_full, gen_raw = upscaled_samples(G, up, template, min(count, 16), seed)
+        held_full = [held_set.image(i, linear=False).astype(np.float32) / 255.0
+                     for i in range(min(upscaler_maps, len(held_set)))]
+    r = texture_report(template, gen, train, held, generated_full=gen_full, upscaler=up,
+                       heldout_full_srgb=held_full, seed=seed)
+    if gen_raw is not None:
+        r["seams_raw"] = seam_report(template, gen_raw)
+    f, c = r["fid_features"], r["fid_region_lab"]
+    click.echo(f"Frechet (features)    generated {f['generated_vs_heldout']:.2f}   floor {f['floor_train_vs_heldout']:.2f}")
+    click.echo(f"Frechet (region Lab)  generated {c['generated_vs_heldout']:.2f}   floor {c['floor_train_vs_heldout']:.2f}")
+    t = r["tones"]
+    click.echo(f"tones (ITA)           coverage {t['coverage']:.2f}; train {t['train_range_deg'][0]:.0f}..{t['train_range_deg'][1]:.0f} deg, "
+               f"generated {t['generated_range_deg'][0]:.0f}..{t['generated_range_deg'][1]:.0f} deg")
+    m = r["nearest_train"]
+    click.echo(f"nearest training map  median generated {m['generated']['median']:.2f}, held-out "
+               f"{m['heldout']['median']:.2f} (ratio {m['median_ratio']:.2f}, want >= 1)")
+    s = r["seams"]
+    click.echo(f"seams                 jump {s['seam_jump']:.2f} vs neighbours {s['neighbour_jump']:.2f} "
+               f"(ratio {s['ratio']:.2f}, want <= 1.5)")
+    if "seams_raw" in r:
+        click.echo(f"seams before blending ratio {r['seams_raw']['ratio']:.2f} (the networks' own output)")
+    if "upscaler" in r:
+        u = r["upscaler"]
+        click.echo(f"upscaler              PSNR {u['psnr_model_db']:.2f} dB vs bicubic {u['psnr_bicubic_db']:.2f} dB "
+                   f"(gain {u['psnr_gain_db']:.2f}, want >= 1); HF energy ratio {u['hf_ratio_model']:.2f} "
+                   f"(bicubic {u['hf_ratio_bicubic']:.2f}, want 0.8..1.2)")
+    if json_out:
+        write_json(json_out, {"model": str(G.source), "upscaler": str(getattr(up, "source", "")) or None,
+                               "data": str(data), "heldout": str(heldout), **r})
+    if picture:
+        from ..io.images import write_image
+        from ..texture.pixels import to_srgb8
+        from ..texture.runs import image_grid
+
+        k = min(4, len(train), len(gen))
+        write_image(picture, image_grid(np.concatenate([to_srgb8(train[:k]), to_srgb8(gen[:k])]), k, gap=4))
+        click.echo(f"wrote {picture}")
+
+
+@click.group("texture")
+def texture():
+    """Random albedo atlases from the texture GAN and upscaler (docs/textures.md)."""
+
+@texture.command("sample")
+@click.option("--count", type=click.IntRange(min=1), required=True, help="Number of atlases N.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed S; atlas i depends only on (S, i).")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for the atlases.")
+@click.option("--model", "model_name", help="Texture GAN folder or name (default: texture-gan).")
+@click.option("--upscaler", "upscaler_name", help="Upscaler folder or name (default: texture-upscaler).")
+@click.option("--no-upscaler", is_flag=True, help="Write the GAN's resolution, not upscaled.")
+@click.option("--exr", is_flag=True, help="Also write linear half-float EXR files.")
+@click.option("--psi", type=click.FloatRange(0, 1), default=1.0, show_default=True,
+              help="Truncation: below 1 gives more average maps.")
+@click.option("--no-seam-blend", is_flag=True,
+              help="Keep the networks' output as is (default: colour made continuous across UV seams).")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@user_errors
+def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr, psi, no_seam_blend, src):
+    """Write N albedo atlases (8-bit sRGB PNG, optionally EXR) and samples.json.
+
+    \b
+    Examples:
+      facegen texture sample --count 10 --seed 0 --out out/albedo
+      facegen texture sample --count 100 --seed 3 --out out/albedo --exr --psi 0.8
+      facegen texture sample --count 4 --out out/low --no-upscaler --model runs/texture-gan
+    """
+    from ..texture.sample import load_texture_gan, load_upscaler, write_texture_samples
+
+    G = load_texture_gan(model_name)
+    up = None if no_upscaler else load_upscaler(upscaler_name)
+    template = None
+    if not no_seam_blend:
+        from ..core.errors import BadInputError
+        from ..template import load_template
+
+        template = load_template(src)
+        trained_for = (G.model_config.get("template") or {}).get("hash")
+        if trained_for and trained_for != template.hash:
+            raise BadInputError(f"this GAN makes atlases for template {trained_for}, not the ICT template "
+                                f"{template.hash}: pass --no-seam-blend", path=G.source / "config.json",
+                                key="template")
+    files = write_texture_samples(G, count, seed, out, upscaler=up, exr=exr, psi=psi, template=template)
+    click.echo(f"wrote {count} atlases ({len(files)} files) to {out}")
+
+
 def register(root: click.Group) -> None:
-    """Add the texture commands to the root group (which must have ``data``, ``train`` and ``eval``)."""
+    """Add the texture commands to ``root``: to its ``data``, ``train`` and ``eval`` groups, and
+    the ``texture`` group itself."""
     for name in ("data", "train", "eval"):
         if name not in root.commands:
             raise RuntimeError(f"facegen CLI has no '{name}' group to extend")
-    data, train, evaluate = root.commands["data"], root.commands["train"], root.commands["eval"]
-
-    # ---------------------------------------------------------------------------------- data
-    @data.command("albedo")
-    @click.option("--count", type=click.IntRange(min=1), required=True, help="Number of maps N.")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Set seed S.")
-    @click.option("--out", type=click.Path(file_okay=False), required=True, help="Albedo set folder to create.")
-    @click.option("--size", type=click.IntRange(min=16), default=1024, show_default=True,
-                  help="Tile size in px: atlases are 2 x SIZE wide, SIZE high.")
-    @click.option("--train-size", type=click.IntRange(min=0), default=128, show_default=True,
-                  help="Also store all maps at this tile size in train_<px>.npy for GAN training (0: none).")
-    @click.option("--no-detail", is_flag=True, help="Leave out pores, freckles and moles.")
-    @click.option("--overwrite", is_flag=True, help="Replace an existing set at --out.")
-    @click.option("--picture", type=click.Path(dir_okay=False), help="Also write a PNG sheet of the first 4 maps and heads.")
-    @click.option("--src", type=click.Path(), help=SRC_HELP)
-    @user_errors
-    def data_albedo(count, seed, out, size, train_size, no_detail, overwrite, picture, src):
-        """Make N procedural albedo atlases (chromophore skin model; docs/textures.md).
-
-        Map i depends only on (seed, i): a larger --count extends a smaller one.
-
-        \b
-        Examples:
-          facegen data albedo --count 300 --seed 0 --out data/albedo
-          facegen data albedo --count 8 --size 256 --train-size 64 --out data/albedo-small
-        """
-        from ..template import load_template
-        from ..texture.albedo import AlbedoOptions, albedo_picture, write_albedo_set
-
-        template = load_template(src)
-        options = AlbedoOptions(detail=not no_detail)
-        ds = write_albedo_set(template, count, seed, out, tile_px=size, options=options, overwrite=overwrite,
-                              train_px=_train_size(train_size))
-        click.echo(f"wrote {len(ds)} albedo atlases of {2 * size}x{size} to {out}"
-                   + (f" (+ train_{train_size}.npy)" if train_size else ""))
-        if picture:
-            from ..io.images import write_image
-
-            write_image(picture, albedo_picture(template, seed, tuple(range(min(4, count))), options=options))
-            click.echo(f"wrote {picture}")
-
-    @data.command("import-albedo")
-    @click.argument("folder", type=click.Path())
-    @click.option("--out", type=click.Path(file_okay=False), required=True, help="Albedo set folder to create.")
-    @click.option("--size", type=click.IntRange(min=4), help="Required tile size in px (default: that of the first map).")
-    @click.option("--train-size", type=click.IntRange(min=0), default=128, show_default=True,
-                  help="Also store all maps at this tile size in train_<px>.npy (0: none).")
-    @click.option("--overwrite", is_flag=True, help="Replace an existing set at --out.")
-    @click.option("--src", type=click.Path(), help=SRC_HELP)
-    @user_errors
-    def data_import_albedo(folder, out, size, train_size, overwrite, src):
-        """Import a studio's albedo atlases (every .png / .exr / .tif / .tiff in FOLDER).
-
-        Each map must be RGB or RGBA, in the template's UV layout (two UDIM tiles side by side,
-        width = 2 x height), all the same size. Integer images are sRGB; float images (EXR) are
-        linear. A bad file is refused, naming it, and nothing is written.
-
-        \b
-        Examples:
-          facegen data import-albedo scans/albedo --out data/studio-albedo
-          facegen data import-albedo scans/albedo --size 2048 --out data/studio-albedo
-        """
-        from ..template import load_template
-        from ..texture.albedo import import_albedo
-
-        template = load_template(src)
-        ds = import_albedo(folder, out, template, tile_px=size, overwrite=overwrite, train_px=_train_size(train_size))
-        click.echo(f"imported {len(ds)} albedo atlases of {2 * ds.tile_px}x{ds.tile_px} to {out}")
-
-    # ---------------------------------------------------------------------------------- train
-    @train.command("texture")
-    @click.option("--data", type=click.Path(), required=True, help="Albedo set (facegen data albedo / import-albedo).")
-    @click.option("--out", type=click.Path(file_okay=False), required=True, help="Run / model folder, e.g. models/NAME.")
-    @click.option("--height", type=click.IntRange(min=8), default=128, show_default=True,
-                  help="GAN tile size (atlas HEIGHT x 2 HEIGHT); the set must have (or be shrunk to) it.")
-    @click.option("--latent", type=click.IntRange(min=2), default=128, show_default=True, help="z and w size.")
-    @click.option("--mapping-layers", type=click.IntRange(min=1), default=4, show_default=True)
-    @click.option("--channel-base", type=click.IntRange(min=8), default=2048, show_default=True)
-    @click.option("--channel-max", type=click.IntRange(min=4), default=128, show_default=True)
-    @click.option("--kimg", type=click.FloatRange(min=0, min_open=True), default=500.0, show_default=True,
-                  help="Stop after this many thousand real images.")
-    @click.option("--minutes", type=click.FloatRange(min=0, min_open=True), help="Stop after this much wall time.")
-    @click.option("--batch-size", type=click.IntRange(min=2), default=16, show_default=True)
-    @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=0.0025, show_default=True)
-    @click.option("--gamma", type=click.FloatRange(min=0), default=0.5, show_default=True, help="R1 weight.")
-    @click.option("--ada/--no-ada", default=True, show_default=True, help="Adaptive discriminator augmentation.")
-    @click.option("--ada-target", type=click.FloatRange(0, 1), default=0.6, show_default=True)
-    @click.option("--ada-kimg", type=click.FloatRange(min=0, min_open=True), default=100.0, show_default=True,
-                  help="Thousand images for p to move by 1.")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
-    @click.option("--mean-base", is_flag=True,
-                  help="Generate maps as the training maps' mean plus what the network adds (docs/textures.md).")
-    @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
-    @click.option("--sample-minutes", type=click.FloatRange(min=0), default=5.0, show_default=True)
-    @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
-    @click.option("--dry-run", is_flag=True, help="Print the resolved options as JSON and stop.")
-    @user_errors
-    def train_texture(data, out, height, latent, mapping_layers, channel_base, channel_max, kimg, minutes, batch_size,
-                      lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, checkpoint_minutes, sample_minutes, resume,
-                      dry_run):
-        """Train the StyleGAN2-ADA-style texture generator on an albedo set.
-
-        Writes weights.safetensors + config.json (the EMA generator) every --checkpoint-minutes,
-        sample grids in samples/, log.jsonl, and a resumable training state.
-
-        \b
-        Examples:
-          facegen train texture --data data/albedo --out models/texture-gan --minutes 85
-          facegen train texture --data data/albedo --out models/texture-gan --resume --minutes 30
-        """
-        from ..texture.gan import GanConfig
-        from ..texture.train_gan import GanTrainConfig, train_texture_gan
-
-        arch = GanConfig(height=height, width=2 * height, z_dim=latent, w_dim=latent, mapping_layers=mapping_layers,
-                         channel_base=channel_base, channel_max=channel_max, mean_base=mean_base)
-        cfg = GanTrainConfig(batch_size=batch_size, lr=lr, kimg=kimg, max_minutes=minutes, r1_gamma=gamma, ada=ada,
-                             ada_target=ada_target, ada_kimg=ada_kimg, seed=seed,
-                             checkpoint_minutes=checkpoint_minutes, sample_minutes=sample_minutes)
-        if dry_run:
-            click.echo(json.dumps({"data": data, "out": out, "gan": arch.to_json(), "train": cfg.to_json()}, indent=2))
-            return
-        r = train_texture_gan(data, out, arch, cfg, resume=resume)
-        click.echo(f"step {r.get('step')}, {r.get('kimg')} kimg, augment p {r.get('augment_p', 0):.3f}; model in {out}")
-
-    @train.command("upscaler")
-    @click.option("--data", type=click.Path(), required=True, help="Albedo set with full-size maps.")
-    @click.option("--out", type=click.Path(file_okay=False), required=True, help="Run / model folder.")
-    @click.option("--scale", type=click.Choice(["2", "4", "8"]), default="8", show_default=True)
-    @click.option("--features", type=click.IntRange(min=4), default=32, show_default=True)
-    @click.option("--blocks", type=click.IntRange(min=1), default=2, show_default=True, help="RRDB blocks.")
-    @click.option("--steps", type=click.IntRange(min=1), default=5000, show_default=True)
-    @click.option("--minutes", type=click.FloatRange(min=0, min_open=True), help="Stop after this much wall time.")
-    @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True)
-    @click.option("--crop", type=click.IntRange(min=8), default=256, show_default=True, help="High-resolution crop, px.")
-    @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=2e-4, show_default=True)
-    @click.option("--hf-weight", type=click.FloatRange(min=0), default=1.0, show_default=True,
-                  help="Weight of the high-pass L1 term.")
-    @click.option("--gan-weight", type=click.FloatRange(min=0), default=0.0, show_default=True,
-                  help="Relativistic GAN loss weight (from half-way); 0 trains for PSNR only.")
-    @click.option("--max-images", type=click.IntRange(min=1), default=64, show_default=True,
-                  help="Maps held in memory.")
-    @click.option("--layout-fraction", type=click.FloatRange(0, 1), default=0.08, show_default=True,
-                  help="Share of the output texels kept in the layout detail map (the mean fine detail of "
-                       "the set's maps at each texel); 0 for none, e.g. when maps do not share one UV layout.")
-    @click.option("--init", "init", help="Start from this upscaler's weights (same architecture).")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
-    @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
-    @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
-    @click.option("--dry-run", is_flag=True, help="Print the resolved options as JSON and stop.")
-    @user_errors
-    def train_upscaler_cmd(data, out, scale, features, blocks, steps, minutes, batch_size, crop, lr, hf_weight,
-                           gan_weight, max_images, layout_fraction, init, seed, checkpoint_minutes, resume, dry_run):
-        """Train the compact ESRGAN-style upscaler on degraded crops of an albedo set.
-
-        \b
-        Examples:
-          facegen train upscaler --data data/albedo --out models/texture-upscaler --minutes 85
-          facegen train upscaler --data data/albedo --out runs/up4 --scale 4 --steps 2000
-        """
-        from ..texture.train_upscaler import UpscalerTrainConfig, train_upscaler
-        from ..texture.upscaler import UpscalerConfig
-
-        arch = UpscalerConfig(scale=int(scale), features=features, blocks=blocks)
-        cfg = UpscalerTrainConfig(batch_size=batch_size, crop=crop, lr=lr, steps=steps, max_minutes=minutes,
-                                  hf_weight=hf_weight, gan_weight=gan_weight, max_images=max_images,
-                                  layout_fraction=layout_fraction, init=init, seed=seed,
-                                  checkpoint_minutes=checkpoint_minutes)
-        if dry_run:
-            click.echo(json.dumps({"data": data, "out": out, "upscaler": arch.to_json(), "train": cfg.to_json()},
-                                  indent=2))
-            return
-        r = train_upscaler(data, out, arch, cfg, resume=resume)
-        click.echo(f"step {r.get('step')}, L1 {r.get('l1', float('nan')):.4f}; model in {out}")
-
-    # ---------------------------------------------------------------------------------- eval
-    @evaluate.command("texture")
-    @click.option("--model", "model_name", help="Texture GAN (default: the shipped texture-gan).")
-    @click.option("--upscaler", "upscaler_name", help="Upscaler (default: the shipped texture-upscaler if present).")
-    @click.option("--no-upscaler", is_flag=True, help="Skip the upscaler measures and upscaling.")
-    @click.option("--data", type=click.Path(), required=True, help="The GAN's training albedo set.")
-    @click.option("--heldout", type=click.Path(), required=True, help="An albedo set not trained on.")
-    @click.option("--count", type=click.IntRange(min=2), default=200, show_default=True, help="Generated maps.")
-    @click.option("--upscaler-maps", type=click.IntRange(min=1), default=8, show_default=True,
-                  help="Held-out full-size maps for the upscaler measures.")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
-    @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the figures here as JSON.")
-    @click.option("--picture", type=click.Path(dir_okay=False),
-                  help="Also write a PNG: generated atlases beside training ones.")
-    @click.option("--src", type=click.Path(), help=SRC_HELP)
-    @user_errors
-    def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, upscaler_maps, seed, json_out,
-                     picture, src):
-        """Fidelity, coverage, memorization, upscaler and seam measures (docs/textures.md).
-
-        \b
-        Examples:
-          facegen eval texture --data data/albedo --heldout data/albedo-heldout --json texture_eval.json
-        """
-        import numpy as np
-
-        from ..core.errors import BadInputError, MissingInputError
-        from ..io.modelstore import resolve_model
-        from ..template import load_template
-        from ..texture.albedo import from_srgb8, load_albedo_set
-        from ..texture.evaluate import seam_report, texture_report, upscaled_samples
-        from ..texture.sample import DEFAULT_UPSCALER, load_texture_gan, load_upscaler, sample_albedo
-
-        template = load_template(src)
-        G = load_texture_gan(model_name)
-        up = None
-        if not no_upscaler:
-            if upscaler_name is None:
-                try:
-                    resolve_model(None, DEFAULT_UPSCALER)
-                except MissingInputError:  # no default upscaler installed: GAN-resolution measures only
-                    upscaler_name = False
-            if upscaler_name is not False:
-                up = load_upscaler(upscaler_name)
-        train_set, held_set = load_albedo_set(data), load_albedo_set(heldout)
-        px = G.cfg.height
-        train = from_srgb8(np.asarray(train_set.stack(px)))
-        held = from_srgb8(np.asarray(held_set.stack(px)))
-        if len(held) < 2:
-            raise BadInputError("needs at least 2 held-out maps", path=heldout)
-        gen = sample_albedo(G, count, seed)
-        gen_full, gen_raw, held_full = None, None, None
-        if up is not None:
-            gen_full, gen_raw = upscaled_samples(G, up, template, min(count, 16), seed)
-            held_full = [held_set.image(i, linear=False).astype(np.float32) / 255.0
-                         for i in range(min(upscaler_maps, len(held_set)))]
-        r = texture_report(template, gen, train, held, generated_full=gen_full, upscaler=up,
-                           heldout_full_srgb=held_full, seed=seed)
-        if gen_raw is not None:
-            r["seams_raw"] = seam_report(template, gen_raw)
-        f, c = r["fid_features"], r["fid_region_lab"]
-        click.echo(f"Frechet (features)    generated {f['generated_vs_heldout']:.2f}   floor {f['floor_train_vs_heldout']:.2f}")
-        click.echo(f"Frechet (region Lab)  generated {c['generated_vs_heldout']:.2f}   floor {c['floor_train_vs_heldout']:.2f}")
-        t = r["tones"]
-        click.echo(f"tones (ITA)           coverage {t['coverage']:.2f}; train {t['train_range_deg'][0]:.0f}..{t['train_range_deg'][1]:.0f} deg, "
-                   f"generated {t['generated_range_deg'][0]:.0f}..{t['generated_range_deg'][1]:.0f} deg")
-        m = r["nearest_train"]
-        click.echo(f"nearest training map  median generated {m['generated']['median']:.2f}, held-out "
-                   f"{m['heldout']['median']:.2f} (ratio {m['median_ratio']:.2f}, want >= 1)")
-        s = r["seams"]
-        click.echo(f"seams                 jump {s['seam_jump']:.2f} vs neighbours {s['neighbour_jump']:.2f} "
-                   f"(ratio {s['ratio']:.2f}, want <= 1.5)")
-        if "seams_raw" in r:
-            click.echo(f"seams before blending ratio {r['seams_raw']['ratio']:.2f} (the networks' own output)")
-        if "upscaler" in r:
-            u = r["upscaler"]
-            click.echo(f"upscaler              PSNR {u['psnr_model_db']:.2f} dB vs bicubic {u['psnr_bicubic_db']:.2f} dB "
-                       f"(gain {u['psnr_gain_db']:.2f}, want >= 1); HF energy ratio {u['hf_ratio_model']:.2f} "
-                       f"(bicubic {u['hf_ratio_bicubic']:.2f}, want 0.8..1.2)")
-        if json_out:
-            write_json(json_out, {"model": str(G.source), "upscaler": str(getattr(up, "source", "")) or None,
-                                   "data": str(data), "heldout": str(heldout), **r})
-        if picture:
-            from ..io.images import write_image
-            from ..texture.albedo import to_srgb8
-            from ..texture.runs import image_grid
-
-            k = min(4, len(train), len(gen))
-            write_image(picture, image_grid(np.concatenate([to_srgb8(train[:k]), to_srgb8(gen[:k])]), k, gap=4))
-            click.echo(f"wrote {picture}")
-
-    # ---------------------------------------------------------------------------------- texture
-    @root.group("texture")
-    def texture():
-        """Random albedo atlases from the texture GAN and upscaler (docs/textures.md)."""
-
-    @texture.command("sample")
-    @click.option("--count", type=click.IntRange(min=1), required=True, help="Number of atlases N.")
-    @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-                  help="Seed S; atlas i depends only on (S, i).")
-    @click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for the atlases.")
-    @click.option("--model", "model_name", help="Texture GAN folder or name (default: texture-gan).")
-    @click.option("--upscaler", "upscaler_name", help="Upscaler folder or name (default: texture-upscaler).")
-    @click.option("--no-upscaler", is_flag=True, help="Write the GAN's resolution, not upscaled.")
-    @click.option("--exr", is_flag=True, help="Also write linear half-float EXR files.")
-    @click.option("--psi", type=click.FloatRange(0, 1), default=1.0, show_default=True,
-                  help="Truncation: below 1 gives more average maps.")
-    @click.option("--no-seam-blend", is_flag=True,
-                  help="Keep the networks' output as is (default: colour made continuous across UV seams).")
-    @click.option("--src", type=click.Path(), help=SRC_HELP)
-    @user_errors
-    def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr, psi, no_seam_blend, src):
-        """Write N albedo atlases (8-bit sRGB PNG, optionally EXR) and samples.json.
-
-        \b
-        Examples:
-          facegen texture sample --count 10 --seed 0 --out out/albedo
-          facegen texture sample --count 100 --seed 3 --out out/albedo --exr --psi 0.8
-          facegen texture sample --count 4 --out out/low --no-upscaler --model runs/texture-gan
-        """
-        from ..texture.sample import load_texture_gan, load_upscaler, write_texture_samples
-
-        G = load_texture_gan(model_name)
-        up = None if no_upscaler else load_upscaler(upscaler_name)
-        template = None
-        if not no_seam_blend:
-            from ..core.errors import BadInputError
-            from ..template import load_template
-
-            template = load_template(src)
-            trained_for = (G.model_config.get("template") or {}).get("hash")
-            if trained_for and trained_for != template.hash:
-                raise BadInputError(f"this GAN makes atlases for template {trained_for}, not the ICT template "
-                                    f"{template.hash}: pass --no-seam-blend", path=G.source / "config.json",
-                                    key="template")
-        files = write_texture_samples(G, count, seed, out, upscaler=up, exr=exr, psi=psi, template=template)
-        click.echo(f"wrote {count} atlases ({len(files)} files) to {out}")
+    for group, command in (("data", data_albedo), ("data", data_import_albedo), ("train", train_texture),
+                           ("train", train_upscaler_cmd), ("eval", eval_texture)):
+        root.commands[group].add_command(command)
+    root.add_command(texture)

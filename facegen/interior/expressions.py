@@ -25,14 +25,14 @@ from ..core.errors import MissingInputError
 from ..io import kit
 from ..io.obj import read_obj_vertices
 
-# ARKit has one browInnerUp and one cheekPuff; the kit splits each into a left and a right half,
-# named browInnerUpLeft/Right and cheekPuffLeft/Right here (ARKit's own shape is their sum).
-# ARKit's tongueOut has no counterpart in the kit.
-SPLIT_IN_KIT = ("browInnerUp", "cheekPuff")
-
 
 def arkit_name(kit_name: str) -> str:
-    """'eyeBlink_L' -> 'eyeBlinkLeft', 'jawOpen' -> 'jawOpen'."""
+    """'eyeBlink_L' -> 'eyeBlinkLeft', 'jawOpen' -> 'jawOpen'.
+
+    ARKit has one browInnerUp and one cheekPuff; the kit splits each into a left and a right
+    half, named browInnerUpLeft/Right and cheekPuffLeft/Right here (ARKit's own shape is their
+    sum). ARKit's tongueOut has no counterpart in the kit.
+    """
     if kit_name.endswith("_L"):
         return kit_name[:-2] + "Left"
     if kit_name.endswith("_R"):
@@ -115,7 +115,7 @@ def _rotation(axis, degrees: float) -> np.ndarray:
 @functools.lru_cache(maxsize=2)
 def _head_deltas(folder: Path) -> tuple[tuple[str, np.ndarray], ...]:
     from ..meshops.geometry import kabsch
-    from .fit import KIT_VERTS, load_interior_model
+    from .model import KIT_VERTS, load_interior_model
 
     model = load_interior_model(folder)
     names = kit.read_vertex_indices(folder).get("expressions")

@@ -39,7 +39,7 @@ from ..io.images import png_bytes
 from ..io.npzcache import cache_dir, from_arrays, read_arrays, to_arrays, write_arrays
 from ..io.obj import triangulate
 from ..texture.atlas import closest_barycentric, rasterize
-from .fit import IRIS_POLYS, InteriorModel
+from .model import IRIS_POLYS, InteriorModel
 
 STREAM = 7  # third word of the item's generator: default_rng([seed, index, STREAM])
 EYES_PX = 256  # eyes map height (width 2x): 512 x 256, painted per item
@@ -193,7 +193,6 @@ class _Layout:
     index: np.ndarray  # (N,) flat texel indices (row * width + column)
     positions: np.ndarray  # (N, 3)
     label: np.ndarray  # (N,) which of the painted parts the texel's triangle belongs to
-    inside: np.ndarray  # (N,) False for gutter texels
 
 
 def _layout(model: InteriorModel, parts: tuple, height: int, width: int, gutter: int = GUTTER_PX) -> _Layout:
@@ -227,8 +226,7 @@ def _layout(model: InteriorModel, parts: tuple, height: int, width: int, gutter:
     tri = flat[index]
     bary = bary_img.reshape(-1, 3)[index].astype(np.float64)
     positions = np.einsum("nk,nkc->nc", bary, model.neutral[tri_v[tri]])
-    return _Layout(height=height, width=width, index=index, positions=positions, label=labels[tri],
-                   inside=covered.ravel()[index])
+    return _Layout(height=height, width=width, index=index, positions=positions, label=labels[tri])
 
 
 def _scatter(layout: _Layout, values: np.ndarray, fill) -> np.ndarray:
@@ -274,12 +272,6 @@ class _EyeGeometry:
     """Item-independent fields of the eyes map (left eyeball; the right shares its UVs)."""
 
     layout: _Layout
-    pupil_mm: float
-    iris_mm: float
-    shade: np.ndarray  # (N,) sclera shading per layout texel
-    vessel: np.ndarray  # (N,) vessel strength per layout texel
-    dark: np.ndarray  # (N,) bool: the iris mesh's inner shell
-    k: np.ndarray  # (M,) layout texels that show iris / pupil
     collar: np.ndarray  # (M, 1) inner-zone weight
     ring: np.ndarray  # (M, 1) limbal ring profile
     to_sclera: np.ndarray  # (M, 1) blend into the sclera past the limbus
@@ -289,8 +281,8 @@ class _EyeGeometry:
     shade_img: np.ndarray  # (H * W,) float32 sclera shading over the whole image (1 off the islands)
     vessel_px: np.ndarray  # image pixels with a vessel, and their weights (V, 1) float32
     vessel_w: np.ndarray
-    k_px: np.ndarray  # image pixels of ``k``
-    dark_px: np.ndarray  # image pixels of ``dark``
+    k_px: np.ndarray  # (M,) image pixels that show iris / pupil
+    dark_px: np.ndarray  # image pixels of the iris mesh's inner shell (painted as pupil)
 
 
 @_built_once
@@ -354,7 +346,7 @@ def _eye_geometry(model: InteriorModel, px: int) -> _EyeGeometry:
         dphi = np.mod(ph - p0 + np.pi, 2 * np.pi) - np.pi
         crypts.append(np.exp(-((dphi / rng.uniform(0.08, 0.16)) ** 2 + ((rho - r0) / 0.08) ** 2)))
     geo = _EyeGeometry(
-        layout=layout, pupil_mm=pupil_mm, iris_mm=iris_mm, shade=shade, vessel=vessel, dark=dark, k=k,
+        layout=layout,
         collar=np.clip(1.0 - (rho - 0.3) / 0.12, 0.0, 1.0)[:, None].astype(np.float32),
         ring=np.exp(-(((r - iris_mm) / 0.55) ** 2))[:, None].astype(np.float32),
         to_sclera=np.clip((r - iris_mm) / 0.6, 0.0, 1.0)[:, None].astype(np.float32),
@@ -363,8 +355,8 @@ def _eye_geometry(model: InteriorModel, px: int) -> _EyeGeometry:
         shade_img=shade_img, vessel_px=layout.index[has_vessel], vessel_w=vessel[has_vessel, None].astype(np.float32),
         k_px=layout.index[k], dark_px=layout.index[dark],
     )
-    for arr in (geo.shade, geo.vessel, geo.dark, geo.k, geo.collar, geo.ring, geo.to_sclera, geo.pupil,
-                geo.fibres, geo.crypts, geo.shade_img, geo.vessel_px, geo.vessel_w, geo.k_px, geo.dark_px):
+    for arr in (geo.collar, geo.ring, geo.to_sclera, geo.pupil, geo.fibres, geo.crypts, geo.shade_img,
+                geo.vessel_px, geo.vessel_w, geo.k_px, geo.dark_px):
         arr.flags.writeable = False
     return geo
 

@@ -12,6 +12,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 import scipy.sparse as sp
@@ -25,6 +26,35 @@ from .sampling import coarse_size, decimate, down_matrix, submesh, up_matrix
 HIERARCHY_VERSION = 1
 DEFAULT_FACTORS = (2, 2)
 WHOLE = "whole"  # the scope name of the whole template (parts use their own names)
+
+
+class PartVertices(Protocol):
+    """What a hierarchy needs of a segmentation (facegen.template.parts.Parts)."""
+
+    @property
+    def names(self) -> Sequence[str]: ...
+
+    def vertices(self, name: str) -> np.ndarray: ...
+
+
+class MeshTemplate(Protocol):
+    """What a hierarchy needs of a template (facegen.template.Template, or a test's stand-in):
+    meshops sits below the template stage, so it names the attributes, not the class."""
+
+    @property
+    def verts(self) -> np.ndarray: ...
+
+    @property
+    def tris(self) -> np.ndarray: ...
+
+    @property
+    def adjacency(self) -> Any: ...  # scipy.sparse matrix, (V, V)
+
+    @property
+    def hash(self) -> str: ...
+
+    @property
+    def parts(self) -> PartVertices: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -152,7 +182,7 @@ def cache_path(key: str, folder: str | os.PathLike | None = None) -> Path:
     return Path(folder if folder is not None else cache_dir()) / "hierarchy" / f"{key[:32]}.npz"
 
 
-def hierarchy_for_template(template, factors: Sequence[float] = DEFAULT_FACTORS, *, part: str | None = None,
+def hierarchy_for_template(template: MeshTemplate, factors: Sequence[float] = DEFAULT_FACTORS, *, part: str | None = None,
                            cache: str | os.PathLike | None = None) -> Hierarchy:
     """The hierarchy of a template (``facegen.template.Template``) or of one of its parts.
 
@@ -182,7 +212,7 @@ def hierarchy_for_template(template, factors: Sequence[float] = DEFAULT_FACTORS,
     return built
 
 
-def part_hierarchies(template, factors: Sequence[float] = DEFAULT_FACTORS, *,
+def part_hierarchies(template: MeshTemplate, factors: Sequence[float] = DEFAULT_FACTORS, *,
                      cache: str | os.PathLike | None = None) -> dict[str, Hierarchy]:
     """Part name -> its hierarchy, for every part of the template, in latent order."""
     return {name: hierarchy_for_template(template, factors, part=name, cache=cache) for name in template.parts.names}

@@ -13,18 +13,28 @@ import hashlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from ..core.blas import controller as blas_controller
+from ..core.blas import one_thread
 from ..core.errors import BadInputError
 from ..io.hashing import folder_hash
 from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
 
+if TYPE_CHECKING:
+    from ..assets.layout import HeadLayout, SkinLayout
+    from ..assets.preview import PreviewLayout
+    from ..interior import InteriorModel
+    from ..shape.partvae import ShapeVAE
+    from ..template import Template
+    from ..texture.gan import Generator
+    from ..texture.upscaler import Upscaler
+
 HEADER = "units: millimetres; axes: +y up, +z forward (the face looks down +z), +x toward the subject's left"
 NAMED_STREAM = 1_000_000  # named faces draw their albedo and resampled parts from (seed, NAMED_STREAM + i)
-THUMB_PX = 256
 # png_bytes level of an asset's PNGs (albedo, thumbnail, heat maps): igzip, the 2k albedo in 19 ms
 # (zlib level 3 took 177 ms for 4 % less), a thumbnail in 0.5 ms (zlib level 6: 7.6 ms, 20 % less).
 PNG_LEVEL = 2
@@ -32,15 +42,22 @@ PNG_LEVEL = 2
 
 @dataclass
 class Models:
-    """What every item needs, loaded once per process."""
+    """What every item needs, loaded once per process.
 
-    shape: object
-    template: object
-    gan: object | None = None
-    upscaler: object | None = None
+    The layouts are what every asset of these models shares (facegen.assets.layout, .preview),
+    built by load_models; an item made without them builds its own (the same bytes, slower).
+    """
+
+    shape: ShapeVAE
+    template: Template
+    gan: Generator | None = None
+    upscaler: Upscaler | None = None
     expressions: list | None = None
-    interior: object | None = None  # facegen.interior.InteriorModel when heads are complete
+    interior: InteriorModel | None = None  # when heads are complete
     hashes: dict = field(default_factory=dict)
+    skin_layout: SkinLayout | None = None
+    head_layout: HeadLayout | None = None  # with ``interior``
+    preview: PreviewLayout | None = None  # with ``interior``
 
 
 def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Models:
@@ -72,7 +89,7 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
         if tex.upscaler != "none":
             models.upscaler = load_upscaler(tex.upscaler)
             models.hashes["texture_upscaler"] = folder_hash(models.upscaler.source)
-        check_resolution(recipe, models)
+        check_resolution(recipe, models.gan, models.upscaler)
     from ..template import ICT_NAME
 
     is_ict = template.name == ICT_NAME
@@ -90,17 +107,40 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
         if not is_ict:
             raise BadInputError("the ARKit expression shapes exist only for the ICT template", key="expressions")
         models.expressions = head_expression_deltas(src) if models.interior is not None else expression_deltas(src)
+    add_layouts(models)
     return models
 
 
-def full_tile_px(models: Models) -> int:
-    s = models.upscaler.cfg.scale if models.upscaler is not None else 1
-    return models.gan.cfg.height * s
+def add_layouts(models: Models) -> None:
+    """Build the layouts every asset of ``models`` shares: the skin's, and with an interior the
+    head's and its preview's, from the materials of any one head (those of every head have the
+    same names, alpha modes and item-independent maps)."""
+    from ..assets.layout import head_layout, skin_layout
+    from ..assets.preview import preview_layout
+
+    models.skin_layout = skin_layout(models.template)
+    if models.interior is None:
+        return
+    from ..interior import interior_materials
+
+    model = models.interior
+    with one_thread():  # what every item reuses is built as an item computes (facegen.core.blas)
+        materials = interior_materials(model, 0, 0)
+        shared = [m.texture_png for m in materials if m.texture_png is not None and m.image is None]
+        models.head_layout = head_layout(model.components, len(model.neutral), shared_maps=shared)
+        models.preview = preview_layout(model.components, materials, rest=model.neutral)
 
 
-def check_resolution(recipe: Recipe, models: Models) -> None:
+def full_tile_px(gan: Generator, upscaler: Upscaler | None) -> int:
+    """Pixels per UDIM tile of the maps the texture GAN (and upscaler) make."""
+    s = upscaler.cfg.scale if upscaler is not None else 1
+    return gan.cfg.height * s
+
+
+def check_resolution(recipe: Recipe, gan: Generator, upscaler: Upscaler | None) -> None:
+    """Refuse a recipe resolution the texture models cannot make."""
     res = recipe.textures.resolution
-    full = full_tile_px(models)
+    full = full_tile_px(gan, upscaler)
     if res is not None and (res > full or full % res):
         raise BadInputError(f"{res} px per tile: the texture models make {full} px tiles; choose {full} or a "
                             f"power-of-two fraction of it", key="textures.resolution")
@@ -192,7 +232,7 @@ def texture_source(recipe: Recipe, index: int) -> tuple[int, int]:
 
 def albedo_srgb8(models: Models, recipe: Recipe, index: int) -> np.ndarray:
     """(H, 2H, 3) uint8 sRGB atlas of item ``index`` at the recipe's resolution."""
-    from ..texture.albedo import downsample_atlas, from_srgb8, make_albedo, to_srgb8
+    from ..texture import downsample_atlas, from_srgb8, make_albedo, to_srgb8
     from ..texture.sample import sample_encoded
 
     seed, k = texture_source(recipe, index)
@@ -221,6 +261,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     The returned dict has ``files`` {name: sha256}, ``metrics`` (deterministic) and ``seconds``
     (the timing breakdown, kept out of the manifest).
     """
+    from ..assets.preview import thumbnail
     from ..assets.writer import write_asset
     from ..io.images import png_bytes
     from ..render import heat_map
@@ -252,7 +293,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
         if face is not None and face.edits:
             from ..assets.writer import obj_asset_bytes
 
-            obj, _ = obj_asset_bytes(template, verts, asset_id=aid,
+            obj, _ = obj_asset_bytes(template, verts, asset_id=aid, layout=models.skin_layout,
                                      header_lines=[f"facegen {aid}, before its edits", HEADER])
             extra_files[f"{aid}_base.obj"] = obj
             metrics["edits"] = []
@@ -298,12 +339,14 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                                    "retreat_mm": {k: round(float(v), 4) for k, v in head.retreat_mm.items()},
                                    "lip_push_mm": round(float(head.lip_push_mm), 4)}
             lap("interior")
-            normals = head_normals(head)  # the glTF's and the thumbnail's
+            normals = head_normals(head, models.head_layout)  # the glTF's and the thumbnail's
             files = write_head_asset(folder, aid, head, png, materials=materials, header_lines=header,
-                                     morph_targets=morphs, formats=recipe.formats, normals=normals)
+                                     morph_targets=morphs, formats=recipe.formats, normals=normals,
+                                     layout=models.head_layout)
         else:
             files = write_asset(folder, aid, template, verts, png, header_lines=header,
-                                morph_targets=models.expressions, formats=recipe.formats)
+                                morph_targets=models.expressions, formats=recipe.formats,
+                                layout=models.skin_layout)
         lap("write")
         for name, body in extra_files.items():
             (folder / name).write_bytes(body)
@@ -313,7 +356,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                 thumb = thumbnail(template, verts, albedo)
             else:
                 thumb = thumbnail(template, verts, albedo, head, materials, rest=models.interior.neutral,
-                                  normals=normals)
+                                  normals=normals, preview=models.preview)
             body = png_bytes(thumb, PNG_LEVEL)
             (folder / f"{aid}_thumb.png").write_bytes(body)
             files[f"{aid}_thumb.png"] = hashlib.sha256(body).hexdigest()
@@ -322,189 +365,3 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     finally:
         blas.restore_original_limits()
         torch.set_num_threads(threads)
-
-
-# Previews leave out what the thumbnail's views cannot show, decided once on the model's rest
-# shape (``rest``), so a thumbnail depends only on its head: the teeth and gums, closed or inner
-# surfaces mostly hidden behind the lips, are decimated (to this share of their vertices); of an
-# eyeball only the sclera's side towards the cameras is drawn (the iris shell lies under it).
-PREVIEW_DECIMATE = {"teeth_upper": 0.2, "teeth_lower": 0.2, "gums_tongue": 0.2, "mouth_socket": 0.2,
-                    "eye_socket_left": 0.3, "eye_socket_right": 0.3}
-PREVIEW_VIEWS = ("front", "three_quarter")
-PREVIEW_EYE_MARGIN = 0.3  # keep sclera triangles facing a camera down to cos = -0.3 (eyes turn a little per head)
-
-
-def thumbnail(template, verts: np.ndarray, albedo: np.ndarray, head=None, materials=(), *,
-              rest: np.ndarray | None = None, normals: np.ndarray | None = None) -> np.ndarray:
-    """(THUMB_PX, 2 THUMB_PX, 3) uint8: front and three-quarter views of a skin ``verts`` in its
-    ``albedo`` (uint8 atlas), framed on the skin; with ``head`` (its complete head) the interior
-    too (head_preview, ``rest`` as there; ``normals``: head_normals(head) if at hand)."""
-    from ..meshops.normals import vertex_normals
-    from ..render import Camera, render, side_by_side
-    from ..texture.atlas import vertex_colors
-
-    colors = vertex_colors(template, albedo.astype(np.float64) / 255.0)
-    rverts, rtris = verts, template.tris
-    if head is not None:
-        if normals is None:
-            from ..assets.writer import head_normals
-
-            normals = head_normals(head)
-        rverts, rtris, colors, normals = head_preview(head, colors, materials, rest=rest, normals=normals)
-    elif normals is None:
-        normals = vertex_normals(rverts, rtris)  # once for both views
-    bounds = np.stack([verts.min(0), verts.max(0)])  # frame the skin: the interior lies inside it
-    return side_by_side([render(rverts, rtris, colors, Camera(view=v, width=THUMB_PX, height=THUMB_PX),
-                                bounds=bounds, normals=normals) for v in PREVIEW_VIEWS], gap=0)
-
-
-def head_preview(head, skin_colors: np.ndarray, materials, *, rest: np.ndarray | None = None,
-                 normals: np.ndarray | None = None) -> tuple:
-    """(verts, tris, colours, normals or None) of a complete head for the vertex-colour
-    renderer, only the vertices drawn: the skin in its albedo, each opaque interior part in its
-    map's colours (translucent films are left out); with ``rest`` (the model's rest positions of
-    every head vertex), less of what the views cannot show (PREVIEW_DECIMATE, eyeballs).
-    ``normals``: (V, 3) of the whole head, returned for the vertices drawn."""
-    colors = np.full((len(head.verts), 3), 0.5)
-    colors[: len(skin_colors)] = skin_colors
-    by_name = {m.name: m for m in materials}
-    shown = []
-    for comp in head.components:
-        mat = by_name.get(comp.material)
-        if comp.name != "skin" and (mat is None or mat.alpha_mode != "OPAQUE"):
-            continue
-        shown.append(comp)
-        if comp.name == "skin" or mat is None:
-            continue
-        base = np.asarray(mat.base_color[:3], np.float64)
-        if mat.texture_png is not None:
-            own, mean = _map_colors(comp, mat, len(head.verts))
-            colors[own] = mean * base
-        else:
-            lo, hi = comp.vertex_range
-            colors[lo : hi + 1] = base
-    shown = tuple(shown)
-    try:
-        key = (shown, None if rest is None else id(rest))
-        hash(key)
-    except TypeError:  # unhashable stand-in components
-        used, tris = _preview_tris(shown, rest)
-    else:
-        hit = _PREVIEW_TRIS.get(key)
-        if hit is None or hit[0] is not rest:
-            if len(_PREVIEW_TRIS) >= 8:
-                _PREVIEW_TRIS.pop(next(iter(_PREVIEW_TRIS)))
-            hit = _PREVIEW_TRIS[key] = (rest, *_preview_tris(shown, rest))  # holds rest: its id stays its own
-        used, tris = hit[1], hit[2]
-    verts = np.asarray(head.verts)
-    return verts[used], tris, colors[used], None if normals is None else np.asarray(normals)[used]
-
-
-_PREVIEW_TRIS: dict = {}
-
-
-def _preview_tris(components: tuple, rest: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """(the head vertices drawn, the triangles on them) of the components shown,
-    PREVIEW_DECIMATE ones decimated on ``rest`` and eyeballs cut to their camera side (cached
-    by head_preview: a model's components and rest shape are shared by its heads)."""
-    from ..interior.fit import IRIS_POLYS
-    from ..io.obj import triangulate
-    from ..meshops.sampling import decimate
-    from ..render import view_rotation
-
-    cameras = np.stack([view_rotation(v).T @ [0.0, 0.0, 1.0] for v in PREVIEW_VIEWS])  # towards each camera
-    out = []
-    for c in components:
-        tris = triangulate(c.polys)
-        share = PREVIEW_DECIMATE.get(c.name)
-        if rest is not None and share is not None:
-            used, local = np.unique(tris, return_inverse=True)
-            d = decimate(np.asarray(rest)[used], local.reshape(-1, 3), max(4, int(len(used) * share)))
-            tris = used[d.kept][d.tris]
-        elif rest is not None and c.name in IRIS_POLYS:
-            sclera = np.asarray(c.polys)[np.asarray(c.poly_index) < IRIS_POLYS[c.name][0]]
-            tris = triangulate(sclera)
-            x = np.asarray(rest)
-            centre = x[np.unique(tris)].mean(0)
-            radial = x[tris].mean(1) - centre
-            radial /= np.linalg.norm(radial, axis=1, keepdims=True)
-            tris = tris[(radial @ cameras.T).max(1) > -PREVIEW_EYE_MARGIN]
-        out.append(tris)
-    used, local = np.unique(np.concatenate(out), return_inverse=True)
-    tris = local.reshape(-1, 3)
-    for arr in (used, tris):
-        arr.flags.writeable = False
-    return used, tris
-
-
-_MAP_COLORS: dict = {}
-
-
-def _map_colors(comp, mat, n_verts: int) -> tuple[np.ndarray, np.ndarray]:
-    """(the component's vertices, their mean colour over their corners' UVs in the material's
-    map). The bilinear weights are kept per component and map size; a map given only as PNG
-    bytes (a studio's, or the interior's static ones, the same for every head) is decoded and
-    sampled once, the item's own eyes map comes as its array (``mat.image``)."""
-    from ..assets.writer import sha256_hex
-
-    if mat.image is not None:
-        return _sampled_colors(comp, np.asarray(mat.image))
-    key = (comp.name, n_verts, sha256_hex(mat.texture_png))
-    if key in _MAP_COLORS:
-        _MAP_COLORS[key] = _MAP_COLORS.pop(key)  # most recently used last
-    else:
-        if len(_MAP_COLORS) > 16:
-            _MAP_COLORS.pop(next(iter(_MAP_COLORS)))
-        _MAP_COLORS[key] = _sampled_colors(comp, _decode_png(mat.texture_png))
-    return _MAP_COLORS[key]
-
-
-def _sampled_colors(comp, img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    from ..assets.writer import _per_components
-
-    own, pixels, weights = _per_components(_corner_weights, (comp, img.shape[0], img.shape[1]))
-    rgb = img.reshape(-1, img.shape[2] if img.ndim == 3 else 1)[pixels, :3].astype(np.float64)
-    return own, weights @ (rgb / 255.0)
-
-
-def _corner_weights(key: tuple):
-    """(the component's vertices, the map pixels they read, the (vertices x pixels) sparse
-    bilinear weights averaged over each vertex's corners) for key (component, map height,
-    width); kept per key by the writer's _per_components."""
-    comp, height, width = key
-    import scipy.sparse as sp
-
-    from ..texture.atlas import uv_to_pixel
-
-    corners = comp.polys >= 0
-    v_idx, uv = comp.polys[corners], comp.uvs[comp.poly_uvs[corners]]
-    # uv_to_pixel reads u in units of the image height: scale u by width / height.
-    xy = uv_to_pixel(np.stack([uv[:, 0] * width / height, uv[:, 1]], 1), height) - 0.5
-    x0 = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, width - 2)
-    y0 = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, height - 2)
-    fx = np.clip(xy[:, 0] - x0, 0.0, 1.0)
-    fy = np.clip(xy[:, 1] - y0, 0.0, 1.0)
-    own, row = np.unique(v_idx, return_inverse=True)
-    count = np.bincount(row)
-    rows = np.tile(row, 4)
-    cols = np.concatenate([y0 * width + x0, y0 * width + x0 + 1, (y0 + 1) * width + x0, (y0 + 1) * width + x0 + 1])
-    vals = np.concatenate([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]) / count[rows]
-    pixels, col = np.unique(cols, return_inverse=True)
-    weights = sp.csr_matrix((vals, (rows, col)), shape=(len(own), len(pixels)))
-    return own, pixels, weights
-
-
-_DECODED: dict = {}
-
-
-def _decode_png(data: bytes) -> np.ndarray:
-    """Decoded PNG bytes; the interior's static maps (the same bytes for every head) decode once."""
-    from ..assets.writer import sha256_hex
-    from ..io.images import read_image_bytes
-
-    key = sha256_hex(data)
-    if key not in _DECODED:
-        if len(_DECODED) > 32:
-            _DECODED.clear()
-        _DECODED[key] = read_image_bytes(data)
-    return _DECODED[key]

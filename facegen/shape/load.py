@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..core.errors import BadInputError
 from ..io.checkpoint import check_template, load_state_into, read_config, read_weights
 from ..io.modelstore import resolve_model
 from .partvae import OPTIONAL_BUFFERS, ShapeModelConfig, ShapeVAE, build_model
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 DEFAULT_SHAPE_MODEL = "shape-ict"
 
@@ -26,7 +31,7 @@ def model_template(name_or_path=None, src=None):
                          units=info.get("units", "mm"))
 
 
-def load_shape_model(name_or_path=None, template=None, *, src=None) -> ShapeVAE:
+def load_shape_model(name_or_path=None, template: Template | None = None, *, src=None) -> ShapeVAE:
     """Load a shape model (default: the shipped one) for ``template`` (default: the ICT template).
 
     Refuses a checkpoint made for another template, damaged weights, or a config that does not

@@ -17,18 +17,22 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.distributed as dist
-from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
 from ..core.errors import BadInputError
+from ..io import trainstate
 from ..io.atomic import atomic_path
 from ..io.checkpoint import save_checkpoint
 from .losses import contrastive_locality, kl_divergence, reconstruction_l1
 from .partvae import ShapeModelConfig, ShapeVAE, build_model
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 CONTRASTIVE_MODES = ("sampled", "all", "none")
 AUGMENT_MODES = ("none", "rotate")
@@ -177,34 +181,21 @@ def evaluate(model: ShapeVAE, verts_mm: torch.Tensor, part_ids: np.ndarray | Non
     return out
 
 
-def _save_train_state(out: Path, optimizer: torch.optim.Optimizer, names: list[str], run: Run, recipe: dict) -> None:
-    tensors, meta = {}, {"run": asdict(run), "recipe": recipe, "param_groups": []}
-    state = optimizer.state_dict()
-    for group in state["param_groups"]:
-        meta["param_groups"].append({k: v for k, v in group.items() if k != "params"})
-    for idx, pstate in state["state"].items():
-        for key, value in pstate.items():
-            tensors[f"{names[idx]}::{key}"] = value.detach().cpu().reshape(-1) if value.dim() == 0 else value.detach().cpu()
-    with atomic_path(out / "train_state.safetensors") as tmp:
-        save_file(tensors, str(tmp))
-    with atomic_path(out / "train_state.json") as tmp:
-        tmp.write_text(json.dumps(meta, indent=1) + "\n")
+def _save_train_state(out: Path, optimizer: torch.optim.Optimizer, run: Run, recipe: dict) -> None:
+    tensors, opt = trainstate.optimizer_tensors("opt", optimizer)
+    trainstate.save_train_state(out, tensors, {"run": asdict(run), "recipe": recipe, "opt": opt})
 
 
 def _load_train_state(out: Path, optimizer: torch.optim.Optimizer, names: list[str]) -> tuple[Run, dict]:
-    meta = json.loads((out / "train_state.json").read_text())
-    tensors = load_file(str(out / "train_state.safetensors"))
-    state = {"state": {}, "param_groups": []}
-    for group, saved in zip(optimizer.state_dict()["param_groups"], meta["param_groups"]):
-        state["param_groups"].append({**saved, "params": group["params"]})
-    for idx, name in enumerate(names):
-        entries = {k.split("::", 1)[1]: v for k, v in tensors.items() if k.split("::", 1)[0] == name}
-        if entries:
-            if "step" in entries:
-                entries["step"] = entries["step"].reshape(())
-            state["state"][idx] = entries
-    optimizer.load_state_dict(state)
-    return Run(**meta["run"]), meta["recipe"]
+    """Resume position and recipe; ``names`` (the model's parameter names, in order) read the
+    states written before io.trainstate, keyed by parameter name with the groups at the top."""
+    tensors, doc = trainstate.read_train_state(out)
+    if "opt" in doc:
+        trainstate.load_optimizer("opt", optimizer, tensors, doc["opt"])
+    else:
+        old = trainstate.tensors_by_parameter_index("opt", tensors, names)
+        trainstate.load_optimizer("opt", optimizer, old, {"param_groups": doc["param_groups"]})
+    return Run(**doc["run"]), doc["recipe"]
 
 
 def train_shape(
@@ -341,7 +332,7 @@ def train_shape(
             done = run.epoch == config.epochs
             stopping = stop_after_epochs is not None and epochs_this_call >= stop_after_epochs
             if done or stopping or time.monotonic() - last_save > 60 * config.checkpoint_minutes:
-                _checkpoint(out, model, optimizer, names, run, recipe, meta, template, val_x, train_x, final=done)
+                _checkpoint(out, model, optimizer, run, recipe, meta, template, val_x, train_x, final=done)
                 last_save = time.monotonic()
         if stop_after_epochs is not None and epochs_this_call >= stop_after_epochs:
             break
@@ -350,7 +341,7 @@ def train_shape(
     return run.history[-1] if run.history else {}
 
 
-def _checkpoint(out, model, optimizer, names, run, recipe, meta, template, val_x, train_x, final: bool) -> None:
+def _checkpoint(out, model, optimizer, run, recipe, meta, template: Template, val_x, train_x, final: bool) -> None:
     metrics = {"epochs_done": run.epoch, "steps": run.step, "train_minutes": round(run.seconds / 60, 2),
                "val_mm": run.history[-1]["val_mm"] if run.history else None}
     if final:
@@ -361,4 +352,4 @@ def _checkpoint(out, model, optimizer, names, run, recipe, meta, template, val_x
         }
     # The model first, the resume state last: a resumable state always has its weights.
     save_checkpoint(out, model.state_dict(), {**meta, "metrics": metrics})
-    _save_train_state(out, optimizer, names, run, recipe)
+    _save_train_state(out, optimizer, run, recipe)

@@ -10,27 +10,20 @@ The atlas layout (two UDIM tiles side by side, row 0 at v = 1) is described in
 :mod:`facegen.texture.atlas` and docs/textures.md.
 """
 
-from .albedo import (
-    AlbedoOptions,
-    AlbedoParams,
-    AlbedoSet,
-    downsample_atlas,
-    from_srgb8,
-    import_albedo,
-    load_albedo_set,
-    make_albedo,
-    render_albedo,
-    sample_albedo_params,
-    to_srgb8,
-    write_albedo_set,
-)
+from .albedo_import import import_albedo
+from .albedoset import AlbedoSet, load_albedo_set, write_albedo_set
 from .atlas import TexelMap, sample_bilinear, seam_pairs, texel_map, vertex_colors
+from .params import AlbedoOptions, AlbedoParams, sample_albedo_params
+from .picture import albedo_picture
+from .pixels import downsample_atlas, from_srgb8, to_srgb8
+from .procedural import make_albedo, render_albedo
 
 __all__ = [
     "AlbedoOptions",
     "AlbedoParams",
     "AlbedoSet",
     "TexelMap",
+    "albedo_picture",
     "downsample_atlas",
     "from_srgb8",
     "import_albedo",

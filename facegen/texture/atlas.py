@@ -14,19 +14,28 @@ bounding-box / barycentric rasterizer in numpy) and records, for every texel, th
 barycentric coordinates of the surface point it shows. Texels up to ``gutter_px`` outside the
 islands are mapped to the nearest point of the nearest island's triangle, so colour computed on
 the surface extends past island edges (a gutter for mip-mapping and bilinear lookups) without
-copying pixels. The map is cached in memory per (template hash, tile_px, gutter_px).
+copying pixels.
+
+What is derived from a template here and in the modules above (texel maps, seam matrices,
+texel surfaces, region masks) is kept in memory by ``functools.lru_cache`` on the function of
+(template, size, ...): least recently used out, a few entries each. A Template compares by
+identity (``eq=False``) and the cache holds a reference to it, so an entry is never taken for
+another template.
 """
 
 from __future__ import annotations
 
 import functools
-from collections import OrderedDict
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
 
 from ..io.obj import triangulate
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 # Texels whose centre lies within this many barycentric units outside a triangle still count as
 # inside it, so texels on a shared edge are never dropped by rounding.
@@ -170,12 +179,12 @@ def closest_barycentric(points: np.ndarray, tri_px: np.ndarray) -> np.ndarray:
     return best
 
 
-def triangle_uvs(template) -> np.ndarray:
+def triangle_uvs(template: Template) -> np.ndarray:
     """(T, 3, 2) atlas UVs of each triangle of ``template.tris`` (corner order kept)."""
     return template.uvs[triangulate(template.poly_uvs)]
 
 
-def triangle_texel_mm(template, tile_px: int) -> np.ndarray:
+def triangle_texel_mm(template: Template, tile_px: int) -> np.ndarray:
     """(T,) float32 side of one texel on each triangle's surface, mm: sqrt(3D area / UV area) / tile_px."""
     tri_uv = triangle_uvs(template)
     v = np.asarray(template.verts)[template.tris]
@@ -190,29 +199,21 @@ def default_gutter(tile_px: int) -> int:
     return max(2, tile_px // 128)
 
 
-_CACHE: OrderedDict[tuple, TexelMap] = OrderedDict()
-_CACHE_SIZE = 4  # a map at tile 1024 holds about 70 MB
-
-
-def texel_map(template, tile_px: int, gutter_px: int | None = None) -> TexelMap:
+def texel_map(template: Template, tile_px: int, gutter_px: int | None = None) -> TexelMap:
     """The :class:`TexelMap` of ``template`` at ``tile_px`` (see :func:`build_texel_map`).
 
-    Kept in memory per (template hash, tile_px, gutter_px); the four most recent are kept.
+    Kept in memory per (template, tile_px, gutter_px); the four most recent are kept.
     """
     gutter_px = default_gutter(tile_px) if gutter_px is None else int(gutter_px)
-    key = (template.hash, int(tile_px), gutter_px)
-    found = _CACHE.get(key)
-    if found is not None:
-        _CACHE.move_to_end(key)
-        return found
-    built = build_texel_map(template, int(tile_px), gutter_px)
-    _CACHE[key] = built
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return built
+    return _kept_texel_map(template, int(tile_px), gutter_px)
 
 
-def build_texel_map(template, tile_px: int, gutter_px: int) -> TexelMap:
+@functools.lru_cache(maxsize=4)  # a map at tile 1024 holds about 70 MB
+def _kept_texel_map(template: Template, tile_px: int, gutter_px: int) -> TexelMap:
+    return build_texel_map(template, tile_px, gutter_px)
+
+
+def build_texel_map(template: Template, tile_px: int, gutter_px: int) -> TexelMap:
     """Rasterize ``template``'s UV layout into a 2 * tile_px by tile_px atlas (uncached).
 
     Texels covered by no island but within ``gutter_px`` texels of one (Euclidean, in pixels)
@@ -267,7 +268,7 @@ def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return top * (1 - fy) + bottom * fy
 
 
-def vertex_colors(template, image: np.ndarray) -> np.ndarray:
+def vertex_colors(template: Template, image: np.ndarray) -> np.ndarray:
     """Per-vertex colours (V, C) sampled bilinearly from an atlas at each vertex's UVs.
 
     A vertex on a UV seam has several UVs; their samples are averaged. For previews with the
@@ -282,7 +283,7 @@ def vertex_colors(template, image: np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=4)
-def _vertex_uv_pairs(template) -> np.ndarray:
+def _vertex_uv_pairs(template: Template) -> np.ndarray:
     """(P, 2) the distinct (vertex, uv index) pairs of a template's corners (topology only: a
     row-wise unique of 67k corners took ~50 ms per asset when done every time)."""
     tri_uv_idx = triangulate(template.poly_uvs)
@@ -291,7 +292,7 @@ def _vertex_uv_pairs(template) -> np.ndarray:
     return pairs
 
 
-def seam_pairs(template, samples_per_edge: int = 4) -> tuple[np.ndarray, np.ndarray]:
+def seam_pairs(template: Template, samples_per_edge: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """Points on UV seams seen from both sides: (uv_a (S, 2), uv_b (S, 2)).
 
     A seam edge is a mesh edge shared by two triangles whose UVs for its two vertices differ;
@@ -322,7 +323,7 @@ def seam_pairs(template, samples_per_edge: int = 4) -> tuple[np.ndarray, np.ndar
     return uv_a.reshape(-1, 2), uv_b.reshape(-1, 2)
 
 
-def preview_mesh(template, levels: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def preview_mesh(template: Template, levels: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A finer copy of the template for vertex-colour previews of an atlas.
 
     Each level splits every triangle into four at its edge midpoints; a midpoint is placed by
@@ -367,43 +368,31 @@ def preview_colors(n_verts: int, tris: np.ndarray, corner_uvs: np.ndarray, image
     return out / np.maximum(np.bincount(tris.ravel(), minlength=n_verts), 1)[:, None]
 
 
-_SEAM_TEXELS: OrderedDict = OrderedDict()
-
-
-def _seam_texels(template, tile_px: int):
+@functools.lru_cache(maxsize=4)
+def _seam_texels(template: Template, tile_px: int):
     """Seam points of ``seam_pairs`` sampled about every half texel at this size:
-    (uv_a, uv_b, flat texel index of each side), cached per (template, size)."""
-    key = (template.hash, int(tile_px))
-    if key not in _SEAM_TEXELS:
-        # Two samples per edge sit half an edge apart: the longest seam edge in texels sets the density.
-        quarter = uv_to_pixel(seam_pairs(template, samples_per_edge=2)[0].reshape(-1, 2, 2), tile_px)
-        edge_px = 2.0 * np.linalg.norm(quarter[:, 1] - quarter[:, 0], axis=1).max(initial=1.0)
-        n = int(np.clip(np.ceil(4 * edge_px), 4, 64))
-        uv_a, uv_b = seam_pairs(template, samples_per_edge=n)
-        w = 2 * tile_px
-        idx = []
-        for uv in (uv_a, uv_b):
-            xy = np.floor(uv_to_pixel(uv, tile_px)).astype(np.int64)
-            idx.append(np.clip(xy[:, 1], 0, tile_px - 1) * w + np.clip(xy[:, 0], 0, w - 1))
-        _SEAM_TEXELS[key] = (uv_a, uv_b, idx[0], idx[1])
-        while len(_SEAM_TEXELS) > 4:
-            _SEAM_TEXELS.popitem(last=False)
-    return _SEAM_TEXELS[key]
+    (uv_a, uv_b, flat texel index of each side), kept per (template, size)."""
+    # Two samples per edge sit half an edge apart: the longest seam edge in texels sets the density.
+    quarter = uv_to_pixel(seam_pairs(template, samples_per_edge=2)[0].reshape(-1, 2, 2), tile_px)
+    edge_px = 2.0 * np.linalg.norm(quarter[:, 1] - quarter[:, 0], axis=1).max(initial=1.0)
+    n = int(np.clip(np.ceil(4 * edge_px), 4, 64))
+    uv_a, uv_b = seam_pairs(template, samples_per_edge=n)
+    w = 2 * tile_px
+    idx = []
+    for uv in (uv_a, uv_b):
+        xy = np.floor(uv_to_pixel(uv, tile_px)).astype(np.int64)
+        idx.append(np.clip(xy[:, 1], 0, tile_px - 1) * w + np.clip(xy[:, 0], 0, w - 1))
+    return uv_a, uv_b, idx[0], idx[1]
 
 
-_SEAM_KERNELS: OrderedDict = OrderedDict()
-
-
-def _seam_kernel(template, tile_px: int, sigma: float):
+@functools.lru_cache(maxsize=8)  # blend_seams uses three sigmas per size
+def _seam_kernel(template: Template, tile_px: int, sigma: float):
     """Gaussian weights from the seam texels to every texel within 2.5 sigma of one:
     (band flat indices (B,), K (B, S) CSR, seam texels' rows in the band (S,), and for each
-    seam point of each side its seam-texel column (ja, jb)). Cached per (template, size, sigma)."""
+    seam point of each side its seam-texel column (ja, jb)). Kept per (template, size, sigma)."""
     from scipy import sparse
     from scipy.spatial import cKDTree
 
-    key = (template.hash, int(tile_px), round(float(sigma), 4))
-    if key in _SEAM_KERNELS:
-        return _SEAM_KERNELS[key]
     w = 2 * tile_px
     _, _, ia, ib = _seam_texels(template, tile_px)
     seams, inverse = np.unique(np.concatenate([ia, ib]), return_inverse=True)
@@ -422,14 +411,10 @@ def _seam_kernel(template, tile_px: int, sigma: float):
     cols = np.concatenate([dist.col, np.arange(len(seams))])
     vals = np.concatenate([weights, np.ones(len(seams))])
     K = sparse.csr_matrix((vals.astype(np.float32), (rows, cols)), shape=(len(band), len(seams)))
-    out = (band, K, np.searchsorted(band, seams), ja, jb)
-    _SEAM_KERNELS[key] = out
-    while len(_SEAM_KERNELS) > 8:
-        _SEAM_KERNELS.popitem(last=False)
-    return out
+    return band, K, np.searchsorted(band, seams), ja, jb
 
 
-def blend_seams(image: np.ndarray, template, sigma_px: float | None = None, passes: int = 3) -> np.ndarray:
+def blend_seams(image: np.ndarray, template: Template, sigma_px: float | None = None, passes: int = 3) -> np.ndarray:
     """Make an atlas's colour continuous across UV seams, where one surface edge appears in two
     places of the atlas: at every seam point both sides are pulled to their mean, and the
     correction fades out into each island over about 2 sigma (default tile_px / 256 texels).
@@ -443,11 +428,11 @@ def blend_seams(image: np.ndarray, template, sigma_px: float | None = None, pass
     """
     h, w = image.shape[:2]
     sigma = float(sigma_px) if sigma_px else max(1.0, h / 256)
-    uv_a, uv_b, _, _ = _seam_texels(template, h)
+    uv_a, uv_b, _, _ = _seam_texels(template, int(h))
     img = np.array(image, np.float32)
     flat = img.reshape(h * w, -1)
     for k in range(passes):
-        band, K, seam_rows, ja, jb = _seam_kernel(template, h, max(0.7, sigma / 2 ** k))
+        band, K, seam_rows, ja, jb = _seam_kernel(template, int(h), max(0.7, sigma / 2 ** k))
         ca, cb = sample_bilinear(img, uv_a), sample_bilinear(img, uv_b)
         mid = 0.5 * (ca + cb)
         n = K.shape[1]

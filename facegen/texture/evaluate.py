@@ -31,13 +31,20 @@ All functions take atlases as (N, H, 2H, 3) float32 *linear* RGB in [0, 1] unles
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import linalg
 
 from . import atlas as atlas_mod
+from .regions import RegionGeometry, region_geometry
 from .skin import ita_degrees, linear_rgb_to_lab, linear_to_srgb
+from .surface import texel_surface
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 REGIONS = ("forehead", "cheeks", "lips", "scalp")
 GRID = (4, 8)
@@ -53,21 +60,14 @@ class RegionMasks:
     inside: np.ndarray
 
 
-_MASKS: dict = {}
-
-
-def region_masks(template, tile_px: int) -> RegionMasks:
+@functools.lru_cache(maxsize=4)
+def region_masks(template: Template, tile_px: int) -> RegionMasks:
     """Forehead (its part), cheeks (within 18 mm of the cheek centres, off the lips and nose),
     lips (inside the outer lip contour, outside the inner one), scalp (off the face, above the
-    ears' top), from the procedural model's per-vertex geometry."""
-    from .albedo import _Geometry, _geometry, _surface
-
-    key = (template.hash, int(tile_px))
-    if key in _MASKS:
-        return _MASKS[key]
-    surf = _surface(template, int(tile_px), 0)
-    g = _geometry(template)
-    ch = {n: surf.channels[:, k] for k, n in enumerate(_Geometry.CHANNELS)}
+    ears' top), from the procedural model's per-vertex geometry. Kept per (template, size)."""
+    surf = texel_surface(template, int(tile_px), 0)
+    g = region_geometry(template)
+    ch = {n: surf.channels[:, k] for k, n in enumerate(RegionGeometry.CHANNELS)}
     y = surf.tm.positions[:, 1]
     inside = surf.tm.inside
     sel = {
@@ -84,9 +84,7 @@ def region_masks(template, tile_px: int) -> RegionMasks:
         masks[name] = img.reshape(h, w)
     inside_img = np.zeros(h * w, bool)
     inside_img[surf.tm.index[inside]] = True
-    out = RegionMasks(int(tile_px), masks, inside_img.reshape(h, w))
-    _MASKS[key] = out
-    return out
+    return RegionMasks(int(tile_px), masks, inside_img.reshape(h, w))
 
 
 def _resize_masks(masks: RegionMasks, h: int) -> RegionMasks:
@@ -238,13 +236,10 @@ def upscaler_report(net, hr_images_srgb: list[np.ndarray]) -> dict:
 # Seams
 
 
-_SEAM_CACHE: dict = {}
-
-
-def _neighbour_pairs(template, tile_px: int):
-    key = (template.hash, int(tile_px))
-    if key in _SEAM_CACHE:
-        return _SEAM_CACHE[key]
+@functools.lru_cache(maxsize=4)
+def _neighbour_pairs(template: Template, tile_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the texels whose right-hand neighbour shows the same island nearby on
+    the surface (both inside, within 2 texel footprints). Kept per (template, size)."""
     tm = atlas_mod.texel_map(template, tile_px, 0)
     h, w = tm.shape
     pos = np.full((h * w, 3), np.nan, np.float32)
@@ -255,11 +250,10 @@ def _neighbour_pairs(template, tile_px: int):
     d = np.linalg.norm(pos[:, 1:] - pos[:, :-1], axis=-1)
     ok = np.isfinite(d) & (d < 2.0 * np.fmax(foot[:, 1:], foot[:, :-1]))
     rows, cols = np.nonzero(ok)
-    _SEAM_CACHE[key] = (rows, cols)
     return rows, cols
 
 
-def seam_report(template, images: np.ndarray) -> dict:
+def seam_report(template: Template, images: np.ndarray) -> dict:
     """Mean seam jump over mean neighbour jump, for atlases (N, H, 2H, 3) linear RGB."""
     uv_a, uv_b = atlas_mod.seam_pairs(template)
     rows, cols = _neighbour_pairs(template, images.shape[1])
@@ -273,7 +267,7 @@ def seam_report(template, images: np.ndarray) -> dict:
             "seam_points": int(len(uv_a)), "maps": int(len(images))}
 
 
-def upscaled_samples(G, up, template, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def upscaled_samples(G, up, template: Template, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """(as shipped, network output): ``count`` upscaled maps, linear RGB, with and without the
     seam blending that sampling applies last (atlas.blend_seams)."""
     from .atlas import blend_seams
@@ -289,7 +283,7 @@ def upscaled_samples(G, up, template, count: int, seed: int) -> tuple[np.ndarray
 # The report
 
 
-def texture_report(template, generated: np.ndarray, train: np.ndarray, heldout: np.ndarray, *,
+def texture_report(template: Template, generated: np.ndarray, train: np.ndarray, heldout: np.ndarray, *,
                    generated_full: np.ndarray | None = None, upscaler=None,
                    heldout_full_srgb: list[np.ndarray] | None = None, seed: int = 0) -> dict:
     """All measures of docs/textures.md.

@@ -5,8 +5,8 @@ A run folder holds
 * ``config.json`` + ``weights.safetensors``: the model to sample from (written by
   :func:`facegen.io.checkpoint.save_checkpoint`; config last);
 * ``train_state.safetensors`` + ``train_state.json``: everything else a resume needs (all
-  networks, optimizer moments, the step, ADA's p, the data RNG), tensors only, never pickled;
-  written after the model, so a resumable state always has its weights;
+  networks, optimizer moments, the step, ADA's p, the data RNG), written by
+  :mod:`facegen.io.trainstate` after the model, so a resumable state always has its weights;
 * ``samples/step_<k>.png`` grids and ``log.jsonl`` (one JSON line per log interval).
 """
 
@@ -18,14 +18,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 
 from ..core.errors import BadInputError
-from ..io.atomic import atomic_path, atomic_write_bytes
-
-STATE_TENSORS = "train_state.safetensors"
-STATE_JSON = "train_state.json"
+from ..io.trainstate import STATE_JSON
 
 
 def check_run_folder(out: Path, resume: bool) -> bool:
@@ -36,68 +31,8 @@ def check_run_folder(out: Path, resume: bool) -> bool:
     return has_state and resume
 
 
-def optimizer_tensors(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
-    """Flatten an optimizer's state into named tensors and a JSON-able description."""
-    state = opt.state_dict()
-    tensors = {}
-    for idx, pstate in state["state"].items():
-        for key, value in pstate.items():
-            t = value if torch.is_tensor(value) else torch.tensor(value)
-            tensors[f"{prefix}/{idx}/{key}"] = t.detach().cpu().reshape(-1) if t.dim() == 0 else t.detach().cpu()
-    groups = [{k: v for k, v in g.items() if k != "params"} for g in state["param_groups"]]
-    return tensors, {"param_groups": groups}
-
-
-def load_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-    own = opt.state_dict()
-    state = {"state": {}, "param_groups": []}
-    for group, saved in zip(own["param_groups"], meta["param_groups"]):
-        state["param_groups"].append({**saved, "params": group["params"]})
-    params = [p for g in opt.param_groups for p in g["params"]]
-    for name, t in tensors.items():
-        head, idx, key = name.split("/", 2) if name.count("/") >= 2 else (None, None, None)
-        if head != prefix:
-            continue
-        entry = state["state"].setdefault(int(idx), {})
-        if key == "step":
-            t = t.reshape(())
-        elif t.numel() == params[int(idx)].numel():
-            t = t.reshape(params[int(idx)].shape)  # 0-d moments were stored as (1,)
-        entry[key] = t
-    opt.load_state_dict(state)
-
-
-def module_tensors(prefix: str, module: torch.nn.Module) -> dict[str, torch.Tensor]:
-    return {f"{prefix}/{k}": v.detach().cpu().contiguous() for k, v in module.state_dict().items()}
-
-
-def load_module(prefix: str, module: torch.nn.Module, tensors: dict[str, torch.Tensor], path) -> None:
-    state = {k[len(prefix) + 1:]: v for k, v in tensors.items() if k.startswith(prefix + "/")}
-    missing = set(module.state_dict()) - set(state)
-    if missing:
-        raise BadInputError(f"training state lacks {prefix}/{sorted(missing)[0]}", path=path)
-    module.load_state_dict(state, strict=True)
-
-
-def save_state(out: Path, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-    with atomic_path(out / STATE_TENSORS) as tmp:
-        save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
-    atomic_write_bytes(out / STATE_JSON, (json.dumps(meta, indent=1) + "\n").encode())
-
-
-def load_state(out: Path) -> tuple[dict[str, torch.Tensor], dict]:
-    try:
-        meta = json.loads((out / STATE_JSON).read_text())
-    except json.JSONDecodeError as e:
-        raise BadInputError(f"not valid JSON ({e.msg})", path=out / STATE_JSON) from None
-    try:
-        tensors = load_file(str(out / STATE_TENSORS))
-    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
-        raise BadInputError(f"training state is damaged or missing ({e})", path=out / STATE_TENSORS) from None
-    return tensors, meta
-
-
 def rng_tensor(g: torch.Generator) -> torch.Tensor:
+    """A random generator's state, to store with the training state (``set_state`` restores it)."""
     return g.get_state().clone()
 
 

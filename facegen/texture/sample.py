@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -25,9 +26,12 @@ from ..io.atomic import atomic_write_bytes
 from ..io.checkpoint import load_state_into
 from ..io.images import write_image
 from ..io.modelstore import read_model, resolve_model
-from .albedo import to_srgb8
 from .gan import GanConfig, Generator, item_inputs
+from .pixels import to_srgb8
 from .upscaler import Upscaler, UpscalerConfig, upscale_tiled
+
+if TYPE_CHECKING:
+    from ..template import Template
 
 DEFAULT_GAN = "texture-gan"
 DEFAULT_UPSCALER = "texture-upscaler"
@@ -62,7 +66,7 @@ def _srgb_decode(x: np.ndarray) -> np.ndarray:
 @torch.no_grad()
 def sample_encoded(model: Generator, count: int, seed: int, *, start: int = 0, psi: float = 1.0,
                    upscaler: Upscaler | None = None, batch: int = BATCH, tile: int = 256,
-                   template=None) -> np.ndarray:
+                   template: Template | None = None) -> np.ndarray:
     """Items start .. start+count-1 of ``seed`` as sRGB-encoded float32 (count, H, W, 3) in [0, 1].
 
     With ``template``, colour is made continuous across its UV seams (atlas.blend_seams), the
@@ -91,7 +95,7 @@ def sample_encoded(model: Generator, count: int, seed: int, *, start: int = 0, p
 
 
 def sample_albedo(model: Generator, count: int, seed: int, *, start: int = 0, psi: float = 1.0,
-                  upscaler: Upscaler | None = None, batch: int = BATCH, template=None) -> np.ndarray:
+                  upscaler: Upscaler | None = None, batch: int = BATCH, template: Template | None = None) -> np.ndarray:
     """Items start .. start+count-1 of ``seed``: (count, H, W, 3) float32 linear RGB in [0, 1].
 
     H, W are the GAN's size (128 x 256 by default) times the upscaler's scale when one is
@@ -107,7 +111,7 @@ def item_file(seed: int, index: int, ext: str = ".png") -> str:
 
 def write_texture_samples(model: Generator, count: int, seed: int, out: str | os.PathLike, *,
                           upscaler: Upscaler | None = None, exr: bool = False, psi: float = 1.0,
-                          progress: bool = True, template=None) -> list[Path]:
+                          progress: bool = True, template: Template | None = None) -> list[Path]:
     """Write ``out/albedo_<seed>_<i>.png`` (8-bit sRGB) [+ ``.exr``, linear half float] and ``samples.json``.
 
     Every file is written to a temporary name and renamed; ``samples.json`` comes last and lists

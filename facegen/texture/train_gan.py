@@ -25,11 +25,12 @@ import torch
 import torch.nn.functional as F
 
 from ..core.errors import BadInputError
+from ..io import trainstate
 from ..io.checkpoint import save_checkpoint
 from ..io.images import write_image
 from . import runs
 from .ada import AdaController, augment
-from .albedo import load_albedo_set
+from .albedoset import load_albedo_set
 from .gan import Discriminator, GanConfig, Generator, count_params, item_inputs
 
 KIND = "texture-gan"
@@ -187,35 +188,35 @@ def save(out: Path, s: _State, arch: GanConfig, cfg: GanTrainConfig, data_meta: 
     """The EMA generator as the model, then the full training state."""
     save_checkpoint(out, s.G_ema.state_dict(), model_config(arch, cfg, data_meta, s))
     tensors = {}
-    tensors.update(runs.module_tensors("G", s.G))
-    tensors.update(runs.module_tensors("D", s.D))
-    tensors.update(runs.module_tensors("G_ema", s.G_ema))
-    tg, mg = runs.optimizer_tensors("opt_g", s.opt_g)
-    td, md = runs.optimizer_tensors("opt_d", s.opt_d)
+    tensors.update(trainstate.module_tensors("G", s.G))
+    tensors.update(trainstate.module_tensors("D", s.D))
+    tensors.update(trainstate.module_tensors("G_ema", s.G_ema))
+    tg, mg = trainstate.optimizer_tensors("opt_g", s.opt_g)
+    td, md = trainstate.optimizer_tensors("opt_d", s.opt_d)
     tensors.update(tg)
     tensors.update(td)
     tensors["rng"] = runs.rng_tensor(s.gen)
     meta = {"kind": KIND, "gan": arch.to_json(), "train": cfg.to_json(), "opt_g": mg, "opt_d": md,
             "ada": s.ada.state(), "step": s.step, "nimg": s.nimg, "seconds": s.seconds}
-    runs.save_state(out, tensors, meta)
+    trainstate.save_train_state(out, tensors, meta)
 
 
 def restore(out: Path, arch: GanConfig, cfg: GanTrainConfig) -> _State:
-    tensors, meta = runs.load_state(out)
+    tensors, meta = trainstate.read_train_state(out)
     if meta.get("gan") != arch.to_json():
         raise BadInputError("the run in this folder has another architecture; start a new folder or drop --resume",
-                            path=out / runs.STATE_JSON, key="gan")
+                            path=out / trainstate.STATE_JSON, key="gan")
     saved = {k: v for k, v in meta.get("train", {}).items() if k not in ("kimg", "max_minutes")}
     now = {k: v for k, v in cfg.to_json().items() if k not in ("kimg", "max_minutes")}
     if saved != now:
         key = next(k for k in now if saved.get(k) != now[k])
         raise BadInputError(f"the run in this folder used {key}={saved.get(key)!r}, not {now[key]!r}",
-                            path=out / runs.STATE_JSON, key=f"train.{key}")
+                            path=out / trainstate.STATE_JSON, key=f"train.{key}")
     s = build_state(arch, cfg)
     for name, module in (("G", s.G), ("D", s.D), ("G_ema", s.G_ema)):
-        runs.load_module(name, module, tensors, out / runs.STATE_TENSORS)
-    runs.load_optimizer("opt_g", s.opt_g, tensors, meta["opt_g"])
-    runs.load_optimizer("opt_d", s.opt_d, tensors, meta["opt_d"])
+        trainstate.load_module(name, module, tensors, out / trainstate.STATE_TENSORS)
+    trainstate.load_optimizer("opt_g", s.opt_g, tensors, meta["opt_g"])
+    trainstate.load_optimizer("opt_d", s.opt_d, tensors, meta["opt_d"])
     s.gen.set_state(tensors["rng"])
     s.ada = AdaController.from_state(meta["ada"])
     s.step, s.nimg, s.seconds = int(meta["step"]), int(meta["nimg"]), float(meta["seconds"])

@@ -27,10 +27,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..core.errors import BadInputError
+from ..io import trainstate
 from ..io.checkpoint import save_checkpoint
 from ..io.images import write_image
 from . import runs
-from .albedo import load_albedo_set
+from .albedoset import load_albedo_set
 from .upscaler import DegradeConfig, Upscaler, UpscalerConfig, bicubic_up, blur, count_params, degrade
 
 KIND = "texture-upscaler"
@@ -220,29 +221,30 @@ def model_config(arch: UpscalerConfig, cfg: UpscalerTrainConfig, meta: dict, s: 
 
 def save(out: Path, s: _State, arch: UpscalerConfig, cfg: UpscalerTrainConfig, meta: dict) -> None:
     save_checkpoint(out, s.net.state_dict(), model_config(arch, cfg, meta, s))
-    tensors = {**runs.module_tensors("net", s.net), **runs.module_tensors("D", s.D)}
-    t1, m1 = runs.optimizer_tensors("opt", s.opt)
-    t2, m2 = runs.optimizer_tensors("opt_d", s.opt_d)
+    tensors = {**trainstate.module_tensors("net", s.net), **trainstate.module_tensors("D", s.D)}
+    t1, m1 = trainstate.optimizer_tensors("opt", s.opt)
+    t2, m2 = trainstate.optimizer_tensors("opt_d", s.opt_d)
     tensors.update(t1)
     tensors.update(t2)
     tensors["rng"] = runs.rng_tensor(s.gen)
-    runs.save_state(out, tensors, {"kind": KIND, "upscaler": arch.to_json(), "train": cfg.to_json(), "opt": m1,
-                                   "opt_d": m2, "step": s.step, "seconds": s.seconds, "init": s.init})
+    trainstate.save_train_state(out, tensors, {"kind": KIND, "upscaler": arch.to_json(), "train": cfg.to_json(),
+                                               "opt": m1, "opt_d": m2, "step": s.step, "seconds": s.seconds,
+                                               "init": s.init})
 
 
 def restore(out: Path, arch: UpscalerConfig, cfg: UpscalerTrainConfig) -> _State:
-    tensors, meta = runs.load_state(out)
+    tensors, meta = trainstate.read_train_state(out)
     # Compared as configs, so a run from before the layout options (no such keys) still matches.
-    if UpscalerConfig.from_json(meta.get("upscaler", {}), path=out / runs.STATE_JSON) != arch:
+    if UpscalerConfig.from_json(meta.get("upscaler", {}), path=out / trainstate.STATE_JSON) != arch:
         hint = (" (runs without a layout detail map resume with --layout-fraction 0)"
                 if not meta.get("upscaler", {}).get("layout_texels") and arch.layout_texels else "")
         raise BadInputError("the run in this folder has another architecture; start a new folder or drop --resume"
-                            + hint, path=out / runs.STATE_JSON, key="upscaler")
+                            + hint, path=out / trainstate.STATE_JSON, key="upscaler")
     s = build_state(arch, cfg)
-    runs.load_module("net", s.net, tensors, out / runs.STATE_TENSORS)
-    runs.load_module("D", s.D, tensors, out / runs.STATE_TENSORS)
-    runs.load_optimizer("opt", s.opt, tensors, meta["opt"])
-    runs.load_optimizer("opt_d", s.opt_d, tensors, meta["opt_d"])
+    trainstate.load_module("net", s.net, tensors, out / trainstate.STATE_TENSORS)
+    trainstate.load_module("D", s.D, tensors, out / trainstate.STATE_TENSORS)
+    trainstate.load_optimizer("opt", s.opt, tensors, meta["opt"])
+    trainstate.load_optimizer("opt_d", s.opt_d, tensors, meta["opt_d"])
     s.gen.set_state(tensors["rng"])
     s.step, s.seconds, s.init = int(meta["step"]), float(meta["seconds"]), meta.get("init")
     return s

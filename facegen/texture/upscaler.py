@@ -412,7 +412,7 @@ def srgb_encode(x: torch.Tensor) -> torch.Tensor:
 
 def atlas_downscale(x: torch.Tensor, scale: int) -> torch.Tensor:
     """Box-filter (N, 3, H, W) sRGB by ``scale`` in linear light: how GAN training stacks are made
-    (:func:`facegen.texture.albedo.downsample_atlas`), so the GAN's output looks like these."""
+    (:func:`facegen.texture.pixels.downsample_atlas`), so the GAN's output looks like these."""
     return srgb_encode(F.avg_pool2d(srgb_decode(x), scale))
 
 
