@@ -105,23 +105,23 @@ def validate_glbs(paths: Iterable[str | os.PathLike], *, install: bool = True) -
     [{code, message, severity (0 error .. 3 hint), pointer}], validatorVersion, path.
     BadInputError when the validator cannot read a file at all (not glTF / GLB).
     """
-    paths = [Path(p) for p in paths]
-    for p in paths:
+    files = [Path(p) for p in paths]
+    for p in files:
         if not p.is_file():
             raise MissingInputError("file not found", path=p)
-    if not paths:
+    if not files:
         return []
     prefix = ensure_validator(install=install)
     env = {**os.environ, ENV_VAR: str(prefix)}
     try:
-        done = subprocess.run([_tool("node"), str(SCRIPT), *map(str, paths)], capture_output=True, text=True,
-                              env=env, timeout=60 + 10 * len(paths))
+        done = subprocess.run([_tool("node"), str(SCRIPT), *map(str, files)], capture_output=True, text=True,
+                              env=env, timeout=60 + 10 * len(files))
     except subprocess.TimeoutExpired:
         raise ValidatorUnavailable("the glTF validator did not finish in time") from None
     reports = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
-    if done.returncode != 0 or len(reports) != len(paths):
+    if done.returncode != 0 or len(reports) != len(files):
         raise ValidatorUnavailable(f"the glTF validator failed (exit {done.returncode}): {done.stderr.strip()[-800:]}")
-    for p, report in zip(paths, reports):
+    for p, report in zip(files, reports):
         if "error" in report:
             raise BadInputError(f"the glTF validator cannot read it: {report['error']}", path=p)
     return reports

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -205,7 +205,7 @@ def _part_colors(comp, mat: Material, preview: PreviewLayout | None) -> tuple[np
         kept = preview.map_colors.get(comp.name)
         if kept is not None and kept[0] == mat.texture_png:  # the same PNG: an identity or length check
             return kept[1], kept[2]
-    elif preview is not None:
+    elif preview is not None and mat.image is not None:
         w = preview.weights.get((comp.name, *np.shape(mat.image)[:2]))
         if w is not None:
             return _sampled(w, np.asarray(mat.image))
@@ -216,7 +216,9 @@ def map_colors(comp, mat: Material) -> tuple[np.ndarray, np.ndarray]:
     """(the component's vertices, their mean colour (n, C) in [0, 1] over their corners' UVs in
     the material's map): ``mat.image`` when it carries the map as an array, else its PNG
     decoded."""
-    img = np.asarray(mat.image) if mat.image is not None else read_image_bytes(mat.texture_png)
+    if mat.image is None and mat.texture_png is None:
+        raise BadInputError(f"material '{mat.name}' has no map to sample", key="materials")
+    img = np.asarray(mat.image) if mat.image is not None else read_image_bytes(cast(bytes, mat.texture_png))
     return _sampled(corner_weights(comp, img.shape[0], img.shape[1]), img)
 
 

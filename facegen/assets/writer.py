@@ -27,7 +27,7 @@ import re
 import struct
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -111,7 +111,8 @@ def _header(asset_id: str, header_lines: Iterable[str]) -> str:
     return "\n".join([*lines, *header_lines])
 
 
-def _checked_target(folder, asset_id: str, formats, albedo_png: bytes):
+def _checked_target(folder: str | os.PathLike, asset_id: str, formats: Iterable[str],
+                    albedo_png: bytes) -> tuple[Path, str, tuple[str, ...], bytes]:
     """The checks every writer makes before encoding: (folder, id, formats, png)."""
     folder = Path(folder)
     asset_id = _checked_id(asset_id)
@@ -218,7 +219,8 @@ def glb_bytes(template: Template, verts_mm, albedo_png: bytes, *, name: str, mor
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.where(length > 0.5, normals / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
 
-    buf, accessors = _Buffer(), []
+    buf = _Buffer()
+    accessors: list[dict[str, Any]] = []
     attributes = {
         "POSITION": _vec_accessor(buf, accessors, v[vert_index] * MM_TO_M, bounds=True),
         "NORMAL": _vec_accessor(buf, accessors, normals, bounds=False),
@@ -237,8 +239,8 @@ def glb_bytes(template: Template, verts_mm, albedo_png: bytes, *, name: str, mor
     morphs = [{"POSITION": _vec_accessor(buf, accessors, d[vert_index] * MM_TO_M, bounds=True)} for _, d in targets]
     image_view = buf.add(png)  # images have no bufferView target
 
-    primitive = {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}
-    mesh = {"name": name, "primitives": [primitive]}
+    primitive: dict[str, Any] = {"attributes": attributes, "indices": indices, "material": 0, "mode": _TRIANGLES}
+    mesh: dict[str, Any] = {"name": name, "primitives": [primitive]}
     if targets:
         primitive["targets"] = morphs
         mesh["weights"] = [0.0] * len(targets)
@@ -491,12 +493,15 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
     # which vertices each target moves, (T, V): one gather per component finds its targets
     moves = np.array([np.einsum("ij,ij->i", d, d) > TARGET_EPS_MM**2 for _, d in targets]).reshape(len(targets), len(v))
 
-    buf, accessors = _Buffer(), []
+    buf = _Buffer()
+    accessors: list[dict[str, Any]] = []
     used = list(dict.fromkeys(c.material for c in comps))
-    textures, images, material_docs = [], [], []
+    textures: list[dict[str, Any]] = []
+    images: list[dict[str, Any]] = []
+    material_docs: list[dict[str, Any]] = []
     for mname in used:
         m = mats[mname]
-        pbr = {"metallicFactor": float(m.metallic), "roughnessFactor": float(m.roughness)}
+        pbr: dict[str, Any] = {"metallicFactor": float(m.metallic), "roughnessFactor": float(m.roughness)}
         color = [float(x) for x in m.base_color]
         if color != [1.0, 1.0, 1.0, 1.0]:
             pbr["baseColorFactor"] = color
@@ -504,7 +509,7 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
             images.append({"bufferView": -1, "mimeType": "image/png", "_png": m.texture_png})
             textures.append({"sampler": 0, "source": len(images) - 1})
             pbr["baseColorTexture"] = {"index": len(textures) - 1}
-        doc_m = {"name": mname, "pbrMetallicRoughness": pbr}
+        doc_m: dict[str, Any] = {"name": mname, "pbrMetallicRoughness": pbr}
         if m.alpha_mode != "OPAQUE":
             doc_m["alphaMode"] = m.alpha_mode
             if m.alpha_mode == "MASK":
@@ -513,7 +518,8 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
             doc_m["doubleSided"] = True
         material_docs.append(doc_m)
 
-    meshes, nodes = [], [{"name": name, "children": list(range(1, len(comps) + 1))}]
+    meshes: list[dict[str, Any]] = []
+    nodes: list[dict[str, Any]] = [{"name": name, "children": list(range(1, len(comps) + 1))}]
     for c, part in zip(comps, layout.parts):
         m = mats[c.material]
         vert_index = part.vert_index
@@ -531,9 +537,9 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
             "count": int(part.tris.size),
             "type": "SCALAR",
         })
-        primitive = {"attributes": attributes, "indices": len(accessors) - 1, "material": used.index(c.material),
-                     "mode": _TRIANGLES}
-        mesh = {"name": c.name, "primitives": [primitive]}
+        primitive: dict[str, Any] = {"attributes": attributes, "indices": len(accessors) - 1,
+                                     "material": used.index(c.material), "mode": _TRIANGLES}
+        mesh: dict[str, Any] = {"name": c.name, "primitives": [primitive]}
         moving = [targets[t] for t in np.nonzero(moves[:, vert_index].any(1))[0]]
         if moving:
             primitive["targets"] = [{"POSITION": _vec_accessor(buf, accessors, d[vert_index] * np.float32(MM_TO_M),
@@ -593,8 +599,9 @@ def write_head_asset(
     files: dict[str, bytes] = {}
     for mname in used:
         m = mats[mname]
-        if m.texture_png is not None:
-            files[m.file_name(asset_id)] = m.texture_png
+        map_name = m.file_name(asset_id)  # None exactly when the material has no map
+        if m.texture_png is not None and map_name is not None:
+            files[map_name] = m.texture_png
     mat_list = [mats[n] for n in used]
     if "obj" in formats:
         obj, mtl = head_obj_bytes(head, asset_id=asset_id, materials=mat_list, header_lines=header_lines,

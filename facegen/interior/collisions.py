@@ -138,7 +138,7 @@ def retreat_pieces(model: InteriorModel, verts: np.ndarray, rigid: dict) -> tupl
             keep[name] = np.nonzero(depth > -(MAX_RETREAT_MM if motion == "sagittal" else 0.0) - 0.5)[0]
             last[name], normals[name] = depth[keep[name]], normal[keep[name]]
             at[name] = np.zeros((len(keep[name]), 3))
-        measured = None  # (tau, {piece: depth of its kept points, -inf where below floor}) of the last look
+        measured: tuple[np.ndarray, dict[str, np.ndarray]] | None = None  # (tau, {piece: depth of its kept points, -inf where below floor}) of the last look
         for _ in range(RESOLVE_ITERATIONS):
             worst, worst_n = 0.0, None
             measured = (tau.copy(), {})
@@ -162,6 +162,7 @@ def retreat_pieces(model: InteriorModel, verts: np.ndarray, rigid: dict) -> tupl
             if worst <= RESOLVE_TARGET_MM:
                 break
             step = worst - RESOLVE_TARGET_MM + 0.02
+            assert worst_n is not None  # set with worst, which is above the target here
             if side_axis is None:
                 tau = tau + step * back  # from below: a rim point's depth falls at most 1:1
             else:

@@ -138,7 +138,7 @@ def _head_deltas(folder: Path) -> tuple[tuple[str, np.ndarray], ...]:
                 delta[a : b + 1] = (x0 - c0) @ r.T + c1 - x0
             base = kit_name[:-2] if kit_name.endswith(("_L", "_R")) else kit_name
             side = {"_L": "left", "_R": "right"}.get(kit_name[-2:])
-            if comp.name == f"eyeball_{side}" and (base, side) in _LOOK_AXES:
+            if side is not None and comp.name == f"eyeball_{side}" and (base, side) in _LOOK_AXES:
                 r = _rotation(_LOOK_AXES[(base, side)], EYE_LOOK_DEGREES)
                 c = model.eye_centres[side]
                 delta[a : b + 1] += (x0 - c) @ r.T + c - x0

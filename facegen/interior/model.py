@@ -295,7 +295,8 @@ def _components(polys, poly_uvs, uvs, folder, neutral) -> tuple[Component, ...]:
                              uvs=img[first], poly_uvs=local, vertex_range=spec.verts, rigid=spec.rigid,
                              rest_normals=rest))
     for c in out:
-        for arr in (c.poly_index, c.polys, c.uvs, c.poly_uvs) + ((c.rest_normals,) if c.rigid else ()):
+        own = (c.rest_normals,) if c.rigid and c.rest_normals is not None else ()
+        for arr in (c.poly_index, c.polys, c.uvs, c.poly_uvs, *own):
             arr.flags.writeable = False
     return tuple(out)
 

@@ -197,7 +197,7 @@ class _Layout:
 
 def _layout(model: InteriorModel, parts: tuple, height: int, width: int, gutter: int = GUTTER_PX) -> _Layout:
     """Rasterize ``parts`` [(component name, kit polygon range or None)] into an image."""
-    tri_uv, tri_v, labels = [], [], []
+    uv_parts, v_parts, label_parts = [], [], []
     for k, (name, prange) in enumerate(parts):
         comp = model.component(name)
         keep = np.ones(len(comp.poly_index), bool)
@@ -205,12 +205,12 @@ def _layout(model: InteriorModel, parts: tuple, height: int, width: int, gutter:
             keep = (comp.poly_index >= prange[0]) & (comp.poly_index <= prange[1])
         tris_uv = triangulate(comp.poly_uvs[keep])
         tris_v = triangulate(comp.polys[keep])
-        tri_uv.append(comp.uvs[tris_uv])
-        tri_v.append(tris_v)
-        labels.append(np.full(len(tris_v), k))
-    tri_uv = np.concatenate(tri_uv)
-    tri_v = np.concatenate(tri_v)
-    labels = np.concatenate(labels)
+        uv_parts.append(comp.uvs[tris_uv])
+        v_parts.append(tris_v)
+        label_parts.append(np.full(len(tris_v), k))
+    tri_uv = np.concatenate(uv_parts)
+    tri_v = np.concatenate(v_parts)
+    labels = np.concatenate(label_parts)
     px = np.stack([tri_uv[..., 0] * width, (1.0 - tri_uv[..., 1]) * height], -1)
     tri_img, bary_img = rasterize(px, height, width)
     covered = tri_img >= 0
@@ -251,7 +251,7 @@ def _value_noise(points: np.ndarray, cell_mm: float, seed: int) -> np.ndarray:
         for dy in (0, 1):
             for dz in (0, 1):
                 c = base + [dx, dy, dz]
-                h = (c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791) ^ (seed * 2654435761)
+                h = (c[:, 0] * 73856093) ^ (c[:, 1] * 19349663) ^ (c[:, 2] * 83492791) ^ (seed * 2654435761)  # type: ignore[operator]  # int64 lattice
                 h = (h ^ (h >> 13)) * 1274126177
                 val = ((h >> 8) & 0xFFFF) / 32767.5 - 1.0
                 w = ((f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1])
