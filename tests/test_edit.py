@@ -89,3 +89,16 @@ def test_optimization_reduces_the_loss_and_sequences_chain(tiny_model):
     assert first.residual < 3.0
     # The second edit starts from the first one's face.
     np.testing.assert_allclose(second.targets[0], first.verts[v] + [0, 0, -1.0], atol=1e-4)
+
+
+def test_a_mirrored_handle_on_the_mid_plane_is_refused(template):
+    """docs/editing.md: a mid-plane vertex is its own mirror, so a symmetric handle on it would be two
+    handles on one vertex; resolve_handles refuses it like the recipe parser does (the ICT template:
+    the tiny grid has no vertex on x = 0)."""
+    tip = template.vertex("nose_tip")
+    assert template.mirror[tip] == tip
+    for vertex in ("nose_tip", tip):
+        with pytest.raises(BadInputError, match=f"key 'symmetric': vertex {tip} lies on the mid-plane"):
+            resolve_handles(template, [Handle(vertex, displacement=(0, 0, 1.0), symmetric=True)], template.verts)
+    idx, _ = resolve_handles(template, [Handle("nose_tip", displacement=(0, 0, 1.0))], template.verts)
+    assert idx.tolist() == [tip]

@@ -100,7 +100,7 @@ def test_missing_recipe_and_missing_base_mesh(tmp_path, template):
     with pytest.raises(MissingInputError, match="recipe not found"):
         parse_recipe(tmp_path / "nope.yaml", template)
     p = _write(tmp_path, GOOD.replace("{seed: 1}", "{obj: heads/missing.obj}"))
-    with pytest.raises(BadInputError, match=r"recipe\.yaml:4: key 'faces\[0\]\.base\.obj'.*missing\.obj"):
+    with pytest.raises(MissingInputError, match=r"recipe\.yaml:4: key 'faces\[0\]\.base\.obj'.*missing\.obj"):
         parse_recipe(p, template)
 
 

@@ -70,3 +70,21 @@ jobs:
           name: crowd
           path: crowd/
           retention-days: 7
+
+  # Kill-and-resume soak (docs/batch.md, "The soak test"): 200 heads, SIGKILL at random moments,
+  # resumed until done; every file byte-identical to an uninterrupted run.
+  soak:
+    runs-on: ubuntu-latest
+    timeout-minutes: 60
+    steps:
+      - uses: actions/checkout@v4
+      - uses: actions/setup-python@v5
+        with:
+          python-version: "3.11"
+      - name: Install (CPU torch first, then facegen and the test tools)
+        run: |
+          sudo apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri
+          pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+          pip install -e '.[test]'
+      - name: Soak test (selected with -m soak; the plain pytest deselects it)
+        run: python -m pytest -m soak tests/test_soak.py -s

@@ -4,11 +4,20 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 import click
 
+from ..run.limits import MAX_RANDOM_COUNT, MAX_RESOLUTION, MAX_SEED  # plain numbers: loads nothing
 from .common import SRC_HELP, user_errors
+
+
+def _keep_in_meta(ctx, param, value):
+    ctx.meta[_NO_SPACE_CHECK] = value
+
+
+_NO_SPACE_CHECK = "facegen.no_space_check"
 
 
 def batch_options(fn):
@@ -24,6 +33,9 @@ def batch_options(fn):
         click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
                      help="ray: run the items as Ray tasks (pip install 'facegen[ray]')."),
         click.option("--no-pictures", is_flag=True, help="Skip thumbnails and heat maps (faster)."),
+        # Kept in ctx.meta (not a parameter): `sample` and `edit` pass it on without naming it.
+        click.option("--no-space-check", is_flag=True, expose_value=False, callback=_keep_in_meta,
+                     help="Start even when the estimated size of the assets exceeds the free disk space."),
         click.option("--src", type=click.Path(), help=SRC_HELP),
     ]
     for opt in reversed(opts):
@@ -34,13 +46,16 @@ def batch_options(fn):
 def _run_recipe(recipe, *, model_name, shard, resume, overwrite, jobs, backend, no_pictures, src, picture=None):
     """Run a parsed recipe, say what was written, and exit 1 when items failed."""
     from ..core.errors import EXIT_ITEMS_FAILED
-    from ..run.batch import parse_shard, run_batch
+    from ..run.batch import check_run_options, parse_shard, run_batch
     from ..run.heads import load_models
 
     shard = parse_shard(shard)
+    check_run_options(resume=resume, overwrite=overwrite)  # before the models load
+    ctx = click.get_current_context(silent=True)
+    space_check = not (ctx is not None and ctx.meta.get(_NO_SPACE_CHECK))
     models = load_models(recipe, src, model_name)
     result = run_batch(recipe, models, shard=shard, resume=resume, overwrite=overwrite, jobs=jobs, backend=backend,
-                       pictures=not no_pictures, src=src, model_name=model_name)
+                       pictures=not no_pictures, src=src, model_name=model_name, space_check=space_check)
     msg = f"wrote {len(result.done)} assets to {result.out} in {result.seconds:.1f} s"
     if result.skipped:
         msg += f" ({len(result.skipped)} already done, skipped)"
@@ -65,16 +80,25 @@ def _run_recipe(recipe, *, model_name, shard, resume, overwrite, jobs, backend, 
         sys.exit(EXIT_ITEMS_FAILED)
 
 
+def _finite(ctx, param, value):
+    """click's FloatRange lets NaN through (every comparison with it is false) and infinity."""
+    if value is not None and not math.isfinite(value):
+        raise click.BadParameter(f"expected a finite number, got {value}")
+    return value
+
+
 @click.command()
 @click.argument("recipe", type=click.Path(dir_okay=False), required=False)
-@click.option("--count", type=click.IntRange(min=0), help="Number of random heads N (overrides the recipe's).")
-@click.option("--seed", type=click.IntRange(min=0), help="Seed S; item i depends only on (S, i). Default 0.")
-@click.option("--temperature", type=click.FloatRange(min=0), default=1.0, show_default=True,
+@click.option("--count", type=click.IntRange(min=0, max=MAX_RANDOM_COUNT),
+              help="Number of random heads N (overrides the recipe's).")
+@click.option("--seed", type=click.IntRange(min=0, max=MAX_SEED), help="Seed S; item i depends only on (S, i). Default 0.")
+@click.option("--temperature", type=click.FloatRange(min=0), default=1.0, show_default=True, callback=_finite,
               help="Without a recipe: scale of the latent draw; below 1 gives more average faces.")
 @click.option("--no-textures", is_flag=True, help="Without a recipe: skip the albedo (flat grey material).")
 @click.option("--texture-source", type=click.Choice(["gan", "procedural"]), default="gan", show_default=True,
               help="Without a recipe: albedo from the texture GAN + upscaler, or from the procedural skin model.")
-@click.option("--resolution", type=click.IntRange(min=16), help="Without a recipe: albedo px per UDIM tile.")
+@click.option("--resolution", type=click.IntRange(min=16, max=MAX_RESOLUTION),
+              help="Without a recipe: albedo px per UDIM tile.")
 @click.option("--formats", default="obj,glb", show_default=True, help="Without a recipe: obj, glb or both.")
 @click.option("--expressions", is_flag=True, help="Without a recipe: add the 53 ARKit shapes as glTF morph targets.")
 @click.option("--no-interior", is_flag=True, help="Without a recipe: the skin alone (no eyes, teeth, mouth interior).")

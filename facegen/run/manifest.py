@@ -7,6 +7,7 @@ import json
 import os
 from pathlib import Path
 
+from ..core.errors import WriteError
 from ..io.atomic import atomic_write_bytes
 from ..io.hashing import sha256_file
 
@@ -51,20 +52,23 @@ def verifies(out: Path, entry: dict, spec: str, models: dict) -> bool:
 
 def append_line(path: Path, row: dict) -> None:
     """Append one JSON line durably; a torn tail from an earlier kill is cut off first."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     line = (json.dumps(row, sort_keys=True) + "\n").encode()
-    with open(path, "ab+") as f:
-        size = f.seek(0, os.SEEK_END)
-        if size:
-            f.seek(size - 1)
-            if f.read(1) != b"\n":
-                f.seek(0)
-                data = f.read()
-                f.truncate(data.rfind(b"\n") + 1)
-        f.seek(0, os.SEEK_END)
-        f.write(line)
-        f.flush()
-        os.fsync(f.fileno())
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab+") as f:
+            size = f.seek(0, os.SEEK_END)
+            if size:
+                f.seek(size - 1)
+                if f.read(1) != b"\n":
+                    f.seek(0)
+                    data = f.read()
+                    f.truncate(data.rfind(b"\n") + 1)
+            f.seek(0, os.SEEK_END)
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as e:
+        raise WriteError(f"cannot write ({e.strerror})", path=path) from None
 
 
 def merge_manifests(out: Path, count: int | None = None) -> list[dict]:

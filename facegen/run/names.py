@@ -12,8 +12,10 @@ LOGS_DIR = "logs"  # per item: status, timings, the error of a failed one
 REPORT_JSON = "report.json"
 REPORT_HTML = "report.html"
 STAGING_DIR = ".staging"  # items being computed, renamed into place when whole
+LOCKS_DIR = "locks"  # run.lock (held around the shared files) and one lock per running shard
 
-RESERVED = (RUN_JSON, RECIPE_YAML, MANIFEST_DIR, MANIFEST_JSONL, LOGS_DIR, REPORT_JSON, REPORT_HTML, STAGING_DIR)
+RESERVED = (RUN_JSON, RECIPE_YAML, MANIFEST_DIR, MANIFEST_JSONL, LOGS_DIR, REPORT_JSON, REPORT_HTML, STAGING_DIR,
+            LOCKS_DIR)
 
 
 def reserved(name: str) -> bool:

@@ -13,7 +13,7 @@ from ..core.errors import MissingInputError
 from .worker import run_item
 
 
-def run_ray(recipe, todo, out, pictures, src, model_name, jobs, record) -> None:
+def run_ray(recipe, todo, out, pictures, src, model_name, jobs, record, stage=None) -> None:
     try:
         import ray
     except ImportError:
@@ -27,7 +27,8 @@ def run_ray(recipe, todo, out, pictures, src, model_name, jobs, record) -> None:
     try:
         task = ray.remote(num_cpus=1)(_ray_item)
         recipe_ref = ray.put(recipe)
-        pending = [task.remote(recipe_ref, i, str(out), pictures, src, model_name) for i in todo]
+        pending = [task.remote(recipe_ref, i, str(out), pictures, src, model_name, None if stage is None else str(stage))
+                   for i in todo]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             record(ray.get(ready[0]))
@@ -36,10 +37,10 @@ def run_ray(recipe, todo, out, pictures, src, model_name, jobs, record) -> None:
             ray.shutdown()
 
 
-def _ray_item(recipe, index, out, pictures, src, model_name):
+def _ray_item(recipe, index, out, pictures, src, model_name, stage=None):
     from pathlib import Path
 
     import torch
 
     torch.set_num_threads(1)
-    return run_item(recipe, index, Path(out), pictures, src, model_name)
+    return run_item(recipe, index, Path(out), pictures, src, model_name, None if stage is None else Path(stage))

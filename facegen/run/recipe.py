@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -49,9 +50,19 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..core.errors import FacegenError
+from ..core.errors import BadInputError, FacegenError
 from ..io.yamlfile import Located, read_yaml_located
 from ..shape.problem import EditOptions, Handle
+from .limits import (
+    MAX_ITERATIONS,
+    MAX_RANDOM_COUNT,
+    MAX_RECIPE_BYTES,
+    MAX_RECIPE_DEPTH,
+    MAX_RECIPE_NODES,
+    MAX_RESOLUTION,
+    MAX_SEED,
+)
+from .names import RESERVED, reserved
 
 if TYPE_CHECKING:
     from ..template import Template
@@ -151,7 +162,7 @@ def _options(node: Located, base: EditOptions) -> EditOptions:
     node.mapping(optional=OPTION_KEYS)
     changes: dict[str, Any] = {}
     if "iterations" in node.value:
-        changes["iterations"] = node.child("iterations").integer(minimum=0)
+        changes["iterations"] = node.child("iterations").integer(minimum=0, maximum=MAX_ITERATIONS)
     if "lr" in node.value:
         changes["lr"] = node.child("lr").number(positive=True)
     if "w_reg" in node.value:
@@ -167,7 +178,7 @@ def _options(node: Located, base: EditOptions) -> EditOptions:
 
 def _name(node: Located) -> str:
     name = node.string()
-    if not _NAME.match(name) or len(name) > 80:
+    if not _NAME.fullmatch(name) or len(name) > 80:  # fullmatch: '$' alone lets a final newline through
         node.fail("use letters, digits, spaces, '.', '_' or '-' (it names output files), at most 80 characters")
     return name
 
@@ -177,6 +188,8 @@ def _handle(node: Located, template: Template) -> Handle:
     v = node.child("vertex")
     if isinstance(v.value, bool) or not isinstance(v.value, (int, str)):
         v.fail("expected a vertex index or a landmark name")
+    if isinstance(v.value, str) and (len(v.value) > 80 or not v.value.isprintable()):  # not echoed back as is
+        v.fail("expected a landmark name (see `facegen info` for the landmarks)")
     try:
         template.vertex(v.value)
     except FacegenError as e:
@@ -191,6 +204,14 @@ def _handle(node: Located, template: Template) -> Handle:
     kind = "displacement" if has_d else "target"
     vec = node.child(kind).vec3()
     symmetric = node.child("symmetric").boolean() if "symmetric" in node.value else False
+    if symmetric:
+        s = node.child("symmetric")
+        if template.mirror is None:
+            s.fail("the template has no mirror map (it is not left-right symmetric); drop 'symmetric'")
+        i = template.vertex(v.value)
+        if int(template.mirror[i]) == i:
+            s.fail(f"vertex {i} lies on the mid-plane: it is its own mirror, so the pair would pull it twice; "
+                   "drop 'symmetric'")
     return Handle(vertex=v.value, symmetric=symmetric, **{kind: vec})
 
 
@@ -203,8 +224,8 @@ def _base(node: Located, template: Template) -> BaseFace:
     kind = kinds[0]
     if kind == "seed":
         node.mapping(required=("seed",), optional=("index",))
-        index = node.child("index").integer(minimum=0) if "index" in node.value else 0
-        return BaseFace("seed", seed=node.child("seed").integer(minimum=0), index=index)
+        index = node.child("index").integer(minimum=0, maximum=MAX_SEED) if "index" in node.value else 0
+        return BaseFace("seed", seed=node.child("seed").integer(minimum=0, maximum=MAX_SEED), index=index)
     if kind == "obj":
         node.mapping(required=("obj",))
         p = node.child("obj")
@@ -217,7 +238,7 @@ def _base(node: Located, template: Template) -> BaseFace:
     try:
         ds = load_dataset(p.path())
     except FacegenError as e:
-        p.fail(str(e))
+        p.fail(str(e), error=type(e))  # a folder that is not there stays a missing input (exit 3)
     if ds.template_hash != template.hash:
         p.fail(f"dataset is on template {ds.template_hash}, the model's is {template.hash}")
     i = node.child("index")
@@ -233,7 +254,7 @@ def _read_base_obj(p: Located, template: Template) -> np.ndarray:
     try:
         mesh = read_obj(p.path())
     except FacegenError as e:
-        p.fail(str(e))
+        p.fail(str(e), error=type(e))  # a file that is not there stays a missing input (exit 3)
     if len(mesh.verts) != template.n_verts or mesh.polys.shape != template.polys.shape \
             or not np.array_equal(mesh.polys, template.polys):
         p.fail(f"{p.path()}: not on the template's topology ({len(mesh.verts)} vertices and {len(mesh.polys)} "
@@ -247,8 +268,14 @@ def _read_base_obj(p: Located, template: Template) -> np.ndarray:
 
 def recipe_model(path) -> str | None:
     """The recipe's ``model`` (checked), read before the template it needs is known."""
-    doc = read_yaml_located(path, "recipe")
-    return doc.child("model").string() if "model" in doc.value else None
+    doc = read_recipe_file(path)
+    return doc.child("model").name_or_path() if "model" in doc.value else None
+
+
+def read_recipe_file(path) -> Located:
+    """The recipe's YAML, within the bounds of docs/recipes.md (size, values, nesting)."""
+    return read_yaml_located(path, "recipe", max_bytes=MAX_RECIPE_BYTES, max_nodes=MAX_RECIPE_NODES,
+                             max_depth=MAX_RECIPE_DEPTH)
 
 
 def _temperature(node: Located) -> float:
@@ -269,7 +296,7 @@ def _part_controls(node: Located, template: Template, earlier: set[str], allow_f
         if "from" in c.value:
             f = c.child("from")
             if isinstance(f.value, str):
-                if f.value not in earlier:
+                if _name(f) not in earlier:
                     f.fail(f"no face named '{f.value}' is listed before this one")
                 source = f.value
             else:
@@ -291,10 +318,10 @@ def _textures(node: Located) -> Textures:
         kw["source"] = node.child("source").choice(TEXTURE_SOURCES)
     for k in ("model", "upscaler"):
         if k in node.value:
-            kw[k] = node.child(k).string()
+            kw[k] = node.child(k).name_or_path()
     if "resolution" in node.value:
         r = node.child("resolution")
-        res = r.integer(minimum=16)
+        res = r.integer(minimum=16, maximum=MAX_RESOLUTION)
         if res & (res - 1):
             r.fail(f"must be a power of two, got {res}")
         kw["resolution"] = res
@@ -305,7 +332,8 @@ def _textures(node: Located) -> Textures:
 
 def _texture_source(node: Located) -> tuple[int, int]:
     node.mapping(required=("seed",), optional=("index",))
-    return node.child("seed").integer(minimum=0), node.child("index").integer(minimum=0) if "index" in node.value else 0
+    seed = node.child("seed").integer(minimum=0, maximum=MAX_SEED)
+    return seed, node.child("index").integer(minimum=0, maximum=MAX_SEED) if "index" in node.value else 0
 
 
 def parse_recipe(path, template: Template, *, out: str | Path | None = None, seed: int | None = None,
@@ -314,12 +342,12 @@ def parse_recipe(path, template: Template, *, out: str | Path | None = None, see
 
     ``out``, ``seed`` and ``count`` (random heads) override the file's values.
     """
-    doc = read_yaml_located(path, "recipe")
+    doc = read_recipe_file(path)
     doc.mapping(required=("version",), optional=TOP_KEYS[1:])
     version = doc.child("version")
     if version.integer() != RECIPE_VERSION:
         version.fail(f"this facegen reads recipe version {RECIPE_VERSION}")
-    model = doc.child("model").string() if "model" in doc.value else None
+    model = doc.child("model").name_or_path() if "model" in doc.value else None
     if out is not None:
         out_path = Path(out)
     elif "out" in doc.value:
@@ -328,7 +356,7 @@ def parse_recipe(path, template: Template, *, out: str | Path | None = None, see
         out_path = Path(path).parent / "out" / Path(path).stem
     kw: dict[str, Any] = {}
     if "seed" in doc.value:
-        kw["seed"] = doc.child("seed").integer(minimum=0)
+        kw["seed"] = doc.child("seed").integer(minimum=0, maximum=MAX_SEED)
     if "formats" in doc.value:
         f = doc.child("formats")
         names = tuple(x.choice(FORMATS) for x in f.items())
@@ -344,28 +372,24 @@ def parse_recipe(path, template: Template, *, out: str | Path | None = None, see
     if "random" in doc.value:
         r = doc.child("random")
         r.mapping(required=("count",), optional=("temperature", "parts"))
-        kw["random_count"] = r.child("count").integer(minimum=0)
+        kw["random_count"] = r.child("count").integer(minimum=0, maximum=MAX_RANDOM_COUNT)
         if "temperature" in r.value:
             kw["random_temperature"] = _temperature(r.child("temperature"))
         if "parts" in r.value:
             kw["random_parts"] = _part_controls(r.child("parts"), template, set(), allow_from=False)
     defaults = _options(doc.child("options"), EditOptions()) if "options" in doc.value else EditOptions()
     faces: list[FaceRecipe] = []
-    seen: set[str] = set()
-    slugs: set[str] = set()
+    seen: set[str] = set()  # names, for 'from:'
+    folders: dict[str, str] = {}  # asset folder name, case folded -> the face's name
     items = doc.child("faces").items() if "faces" in doc.value else []
     for f in items:
         f.mapping(required=("name", "base"), optional=("edits", "parts", "texture"))
-        name = _name(f.child("name"))
-        if name in seen or slug(name) in slugs:
-            f.child("name").fail(f"two faces are named '{name}' (names become folder names)")
-        if RANDOM_ID.match(slug(name)):
-            f.child("name").fail("names like head_<seed>_<index> are kept for the random heads")
+        name = _face_name(f.child("name"), folders)
         base = _base(f.child("base"), template)
         parts = _part_controls(f.child("parts"), template, seen, allow_from=True) if "parts" in f.value else ()
         texture = _texture_source(f.child("texture")) if "texture" in f.value else None
         seen.add(name)
-        slugs.add(slug(name))
+        folders[slug(name).casefold()] = name
         steps = []
         for k, e in enumerate(f.child("edits").items() if "edits" in f.value else []):
             e.mapping(required=("handles",), optional=("name", "options"))
@@ -379,16 +403,43 @@ def parse_recipe(path, template: Template, *, out: str | Path | None = None, see
             steps.append(EditStep(ename, handles, opts))
         faces.append(FaceRecipe(name, base, tuple(steps), parts, texture))
     if count is not None:
-        kw["random_count"] = int(count)
+        kw["random_count"] = _option(count, "--count", MAX_RANDOM_COUNT)
     if seed is not None:
-        kw["seed"] = int(seed)
+        kw["seed"] = _option(seed, "--seed", MAX_SEED)
     recipe = Recipe(Path(path), model, out_path, tuple(faces), **kw)
     if recipe.count == 0:
         doc.fail("the recipe makes nothing: list 'faces' or give 'random: {count: N}'")
     return recipe
 
 
-RANDOM_ID = re.compile(r"^head_\d+_\d+$")
+# The random heads' ids (item_id); case-insensitive, as a folded file system compares them.
+RANDOM_ID = re.compile(r"head_[0-9]+_[0-9]+", re.IGNORECASE)
+
+
+def _face_name(node: Located, folders: dict[str, str]) -> str:
+    """A face's name, refused where its asset folder would collide with another face's, a random
+    head's or the run's own files, on a file system that folds case (macOS, Windows)."""
+    name = _name(node)
+    folder = slug(name)
+    if folder.casefold() in folders:
+        other = folders[folder.casefold()]
+        same = f"two faces are named '{name}'" if other == name else f"'{name}' and '{other}' are one folder name"
+        node.fail(f"{same} (names become folder names: spaces as '-', compared ignoring case)")
+    if RANDOM_ID.fullmatch(folder):
+        node.fail("names like head_<seed>_<index> are kept for the random heads")
+    if reserved(folder):
+        node.fail(f"'{name}' names the run's own files ({', '.join(RESERVED)}, in any case); choose another")
+    if folder.endswith("."):
+        node.fail("a name may not end in '.' (Windows drops it: 'a.' and 'a' would be one folder)")
+    return name
+
+
+def _option(value, option: str, maximum: int) -> int:
+    """A command-line override, in the recipe key's bounds."""
+    value = int(value)
+    if not 0 <= value <= maximum:
+        raise BadInputError(f"must be between 0 and {maximum:,}, got {value}", key=option)
+    return value
 
 
 def slug(name: str) -> str:
@@ -401,7 +452,7 @@ def _check_distinct(node: Located, handles, template: Template) -> None:
     for h in handles:
         v = template.vertex(h.vertex)
         vs.append(v)
-        if h.symmetric and template.mirror is not None and int(template.mirror[v]) != v:
+        if h.symmetric and template.mirror is not None:  # _handle refused a mid-plane vertex
             vs.append(int(template.mirror[v]))
     if len(set(vs)) != len(vs):
         node.fail("two handles (or a handle and its mirror) pull the same vertex")
@@ -451,6 +502,13 @@ def item_id(recipe: Recipe, index: int) -> str:
 def implicit_recipe(*, count: int, seed: int, out, model: str | None = None, temperature: float = 1.0,
                     textures: Textures = Textures(), formats=FORMATS, expressions: bool = False,
                     interior: bool | None = None) -> Recipe:
-    """The recipe `facegen sample --count N --seed S --out DIR` runs."""
+    """The recipe `facegen sample --count N --seed S --out DIR` runs, its values in a recipe's bounds."""
+    _option(count, "--count", MAX_RANDOM_COUNT)
+    _option(seed, "--seed", MAX_SEED)
+    if not (math.isfinite(temperature) and temperature >= 0):
+        raise BadInputError(f"must be a finite number >= 0, got {temperature}", key="--temperature")
+    res = textures.resolution
+    if res is not None and not 16 <= res <= MAX_RESOLUTION:
+        raise BadInputError(f"must be between 16 and {MAX_RESOLUTION}, got {res}", key="--resolution")
     return Recipe(None, model, Path(out), (), seed, count, temperature, (), textures, tuple(formats), expressions,
                   interior)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..core.errors import FacegenError, WriteError
 from ..io.atomic import move_into_place
+from .names import STAGING_DIR
 from .recipe import Recipe, item_id, item_spec, spec_hash
 
 _WORKER: dict = {}
@@ -40,35 +41,35 @@ def init_worker(recipe, src, model_name):
     _worker_models(recipe, src, model_name)
 
 
-def run_item(recipe: Recipe, index: int, out: Path, pictures: bool, src=None, model_name=None) -> dict:
-    """Compute item ``index`` into a staging folder and move it to ``out/<id>``.
+def run_item(recipe: Recipe, index: int, out: Path, pictures: bool, src=None, model_name=None,
+             stage_root: Path | None = None) -> dict:
+    """Compute item ``index`` into a staging folder (under ``stage_root``, default
+    ``out/.staging``) and move it to ``out/<id>``.
 
     Returns a log row: status "ok" with the manifest line, or "failed" with the error. A full
-    disk is re-raised (it would fail every item).
+    or unwritable disk gives a failed row marked ``fatal`` (it would fail every item): the run
+    logs it and stops.
     """
     from .heads import make_item
 
     models, named = _worker_models(recipe, src, model_name)
     aid = item_id(recipe, index)
     start = time.perf_counter()
-    stage_root = out / ".staging"
+    stage_root = Path(stage_root) if stage_root is not None else out / STAGING_DIR
     try:
         stage_root.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f"{aid}.", dir=stage_root))
     except OSError as e:
-        raise WriteError(f"cannot write here ({e.strerror})", path=stage_root) from None
+        return _failed(index, aid, WriteError(f"cannot write here ({e.strerror})", path=stage_root), start)
     try:
         result = make_item(models, recipe, index, stage, pictures=pictures, named=named)
         move_into_place(stage, out / aid, stage_root / f"{aid}.old.{os.getpid()}")
     except OSError as e:
         shutil.rmtree(stage, ignore_errors=True)
-        if e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES):
-            raise WriteError(f"cannot write ({e.strerror})", path=out) from None
+        if e.errno in FATAL_ERRNOS:
+            return _failed(index, aid, WriteError(f"cannot write ({e.strerror})", path=out / aid), start)
         return _failed(index, aid, e, start)
-    except WriteError:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    except Exception as e:  # one bad item must not stop a crowd of thousands
+    except Exception as e:  # one bad item must not stop a crowd of thousands (a WriteError does, above)
         shutil.rmtree(stage, ignore_errors=True)
         return _failed(index, aid, e, start)
     entry = {"index": index, "id": aid, "recipe": spec_hash(item_spec(recipe, index)), "models": models.hashes,
@@ -77,7 +78,14 @@ def run_item(recipe: Recipe, index: int, out: Path, pictures: bool, src=None, mo
             "wall_seconds": time.perf_counter() - start}
 
 
+# Errors of the disk, not of the item: every later item would fail the same way.
+FATAL_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES)
+
+
 def _failed(index, aid, e, start) -> dict:
     message = str(e) if isinstance(e, FacegenError) else f"{type(e).__name__}: {e}"
-    return {"status": "failed", "index": index, "id": aid, "error": message,
-            "traceback": traceback.format_exc(limit=4), "wall_seconds": time.perf_counter() - start}
+    row = {"status": "failed", "index": index, "id": aid, "error": message,
+           "traceback": traceback.format_exc(limit=4), "wall_seconds": time.perf_counter() - start}
+    if isinstance(e, WriteError):
+        row["fatal"] = True
+    return row

@@ -96,12 +96,14 @@ def resolve_handles(template: Template, handles: list[Handle], verts: np.ndarray
             if template.mirror is None:
                 raise BadInputError("the template has no mirror map", key="symmetric")
             m = int(template.mirror[v])
-            if m != v:
-                index.append(m)
-                if h.displacement is not None:
-                    target.append(verts[m] + np.asarray(h.displacement) * REFLECT)
-                else:
-                    target.append(np.asarray(h.target, float) * REFLECT)
+            if m == v:  # docs/editing.md: a handle and its own mirror are two handles on one vertex
+                raise BadInputError(f"vertex {v} lies on the mid-plane: it is its own mirror, so the pair would "
+                                    "pull it twice; drop 'symmetric'", key="symmetric")
+            index.append(m)
+            if h.displacement is not None:
+                target.append(verts[m] + np.asarray(h.displacement) * REFLECT)
+            else:
+                target.append(np.asarray(h.target, float) * REFLECT)
     if len(set(index)) != len(index):
         raise BadInputError("two handles (or a handle and its mirror) pull the same vertex", key="handles")
     return np.asarray(index), np.asarray(target)
