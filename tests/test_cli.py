@@ -1,4 +1,6 @@
 import json
+import re
+from pathlib import Path
 
 import click
 import pytest
@@ -22,6 +24,19 @@ def test_every_command_has_help_with_text():
         assert cmd.help and len(cmd.help.strip()) > 20, f"{' '.join(path)} has no help text"
         if not isinstance(cmd, click.Group):
             assert "Examples:" in cmd.help, f"{' '.join(path)} help has no examples"
+
+
+def test_every_doc_a_help_text_names_exists_and_the_top_level_shows_sample_and_edit():
+    """Issue 17, item 9: `train --help` pointed to docs/training.md, which never existed."""
+    runner = CliRunner()
+    root = Path(__file__).resolve().parents[1]
+    named = set()
+    for path, _ in [((), main), *_commands(main)]:
+        named |= set(re.findall(r"docs/[\w.-]+\.md", runner.invoke(main, [*path, "--help"]).output))
+    assert named, "no help text names a doc"
+    assert sorted(d for d in named if not (root / d).is_file()) == []
+    top = runner.invoke(main, ["--help"]).output
+    assert "facegen sample --count" in top and "facegen edit recipes/" in top
 
 
 def test_info_prints_template_parts_landmarks_and_models(template, kit_dir):
