@@ -7,9 +7,11 @@ from synthetic import tiny_dataset
 from facegen.data import load_dataset
 from facegen.shape.ablation import (
     LinearModel,
+    PartPCAModel,
     _metrics,
     edit_suite,
     linear_edit,
+    part_pca_edit,
     run_ablation,
     table_csv,
     table_markdown,
@@ -92,7 +94,39 @@ def test_the_ablation_runs_every_method_on_the_tiny_model(tmp_path):
     rows = run_ablation(template, np.asarray(ds.vertices[20:22], np.float64), np.asarray(ds.vertices[:20]), model,
                         no_contrastive=model, options=EditOptions(iterations=3), progress=False)
     assert [r["method"] for r in rows] == ["(a) full method", "(b) no regularization", "(c) global optimization",
-                                           "(d) no contrastive loss", "linear (PCA, least squares)"]
+                                           "(d) no contrastive loss", "linear (PCA, least squares)",
+                                           "part-based PCA (blended, least squares)"]
     assert all(r["edits"] == 2 * len(edit_suite(template)) for r in rows)
     md, csv = table_markdown(rows), table_csv(rows)
     assert md.count("\n") == 2 + len(rows) and csv.splitlines()[0].startswith("method,edits,delta_in")
+
+
+def test_part_based_pca_moves_only_the_edited_part_and_its_band(tmp_path):
+    from facegen.shape.mixing import blend_weights
+
+    ds = load_dataset(tiny_dataset(tmp_path))
+    template = ds.template()
+    faces = np.asarray(ds.vertices, np.float64)
+    blend = blend_weights(template.verts, template.part_ids, 2, band_mm=25.0)
+    pm = PartPCAModel.fit(faces[:20], blend, (3, 3))
+    # The tiny data has 4 modes; 3 per part nearly rebuild each face (well under its 3 mm bumps).
+    base = faces[21]
+    assert np.linalg.norm(pm.decode(pm.encode(base)) - base, axis=1).mean() < 0.5
+    top = np.nonzero(template.part_ids == 1)[0]
+    v = int(top[np.argmax(template.verts[top, 1])])
+    handle = Handle(v, displacement=(0.0, 0.0, 2.0))
+    free = part_pca_edit(pm, template, base, [handle], w_reg=0.0)
+    held = part_pca_edit(pm, template, base, [handle], w_reg=3.0)
+    assert free["residual"] < 1e-6  # 3 coefficients, 3 constraints
+    assert held["residual"] > free["residual"] and held["delta_out"] < held["delta_in"]
+    # Against a brute-force solve of the same objective over the top part's coefficients.
+    a = pm.displacement(1)  # (3, 3V)
+    face0 = pm.decode(pm.encode(base))
+    others = np.delete(np.arange(template.n_verts), v)
+    a_h, a_o = a[:, 3 * v : 3 * v + 3], a[:, (3 * others[:, None] + np.arange(3)).ravel()]
+    lhs = a_h @ a_h.T + 3.0 * a_o @ a_o.T / a_o.shape[1]
+    face = face0 + (np.linalg.solve(lhs, a_h @ np.array([0.0, 0.0, 2.0])) @ a).reshape(-1, 3)
+    target = face0[v] + [0.0, 0.0, 2.0]
+    assert held["residual"] == pytest.approx(np.linalg.norm(face[v] - target), rel=1e-6)
+    # Nothing moves where the top part's blend weight is 0 (the bottom rows beyond the band).
+    assert np.abs(a[:, np.repeat(blend[1] == 0, 3)]).max() == 0.0 and (blend[1] == 0).any()

@@ -176,3 +176,18 @@ def test_vertex_stack_is_cached_on_disk_and_follows_the_files(tmp_path, monkeypa
         kit.vertex_stack(paths, 7, missing="gone")
     with pytest.raises(MissingInputError, match="gone"):
         kit.vertex_stack([*paths, tmp_path / "nope.obj"], 4, missing="gone")
+
+
+def test_spread_scales_the_identity_weights(kit_dir, small_set, tmp_path):
+    wide = sample_ict(kit_dir, 2, 7, tmp_path / "wide", progress=False, spread=1.5)
+    basis = kit.read_identity_basis(kit_dir)
+    w = identity_weights(7, [1])[0] * 1.5
+    np.testing.assert_allclose(wide.vertices[1], basis.neutral + np.tensordot(w, basis.modes, axes=1), atol=1e-3)
+    np.testing.assert_allclose(wide.weights()[1], w, atol=1e-5)
+    assert wide.meta["source"]["spread"] == 1.5
+    # the default is today's bytes: no spread key, the same vertices
+    same = sample_ict(kit_dir, 2, 7, tmp_path / "same", progress=False, spread=1.0)
+    np.testing.assert_array_equal(np.asarray(same.vertices), np.asarray(small_set.vertices[:2]))
+    assert "spread" not in same.meta["source"]
+    with pytest.raises(BadInputError, match="> 0"):
+        sample_ict(kit_dir, 2, 7, tmp_path / "bad", progress=False, spread=0.0)

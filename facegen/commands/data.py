@@ -17,22 +17,25 @@ def data():
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @click.option("--count", type=click.IntRange(min=1), required=True, help="Number of identities N.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Dataset seed S.")
+@click.option("--spread", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
+              help="Scale the identity weights: w_i ~ N(0, spread^2) (1.5: faces beyond the usual spread).")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Dataset folder to create.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing dataset at --out.")
 @user_errors
-def data_ict(src, count, seed, out, overwrite):
-    """Sample N identities from the kit's 100 identity modes, w_i ~ N(0, 1).
+def data_ict(src, count, seed, spread, out, overwrite):
+    """Sample N identities from the kit's 100 identity modes, w_i ~ N(0, 1) (times --spread).
 
     Item i depends only on (seed, i): a larger --count extends a smaller one.
 
     \b
     Examples:
       facegen data ict --count 1000 --seed 0 --out data/ict1000
+      facegen data ict --count 200 --seed 1 --spread 1.5 --out data/ict-wide
       FACEGEN_ICT_DIR=/path/to/ICT-FaceKit facegen data ict --count 64 --out data/small
     """
     from ..data import sample_ict
 
-    ds = sample_ict(src, count, seed, out, overwrite=overwrite)
+    ds = sample_ict(src, count, seed, out, overwrite=overwrite, spread=spread)
     click.echo(f"wrote {len(ds)} faces of {ds.meta['vertex_count']} vertices to {out} (template {ds.template_hash})")
 
 

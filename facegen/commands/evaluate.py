@@ -87,13 +87,16 @@ def eval_samples(model_name, data, count, seed, json_out, src):
 @click.option("--data", type=click.Path(), required=True,
               help="Dataset: base faces from its validation split, the linear baseline from its training split.")
 @click.option("--faces", type=click.IntRange(min=1), default=4, show_default=True, help="Base faces (validation items).")
+@click.option("--part-pca/--no-part-pca", default=True, show_default=True,
+              help="Add the part-based PCA baseline (one PCA per part, as many numbers as the model's sub-latents, "
+                   "parts blended across the part-mixing bands).")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for ablation.md / .csv / .json.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
-def eval_ablation(model_name, nocon_name, coma_name, data, faces, out, src):
+def eval_ablation(model_name, nocon_name, coma_name, data, faces, part_pca, out, src):
     """Table 3.1 of the thesis: a fixed suite of edits (3 per part) on several base faces by each
     method: (a) full, (b) no regularization, (c) global optimization, (d) no contrastive loss,
-    a linear PCA model, and the CoMA-style VAE. Mean delta_in, delta_out, residual (mm), ms per edit.
+    a linear PCA model, a part-based PCA model, and the CoMA-style VAE. Mean delta_in, delta_out, residual (mm), ms per edit.
 
     \b
     Examples:
@@ -120,7 +123,8 @@ def eval_ablation(model_name, nocon_name, coma_name, data, faces, out, src):
     if faces > len(val_idx):
         raise BadInputError(f"the validation split has {len(val_idx)} faces", key="--faces")
     base = np.asarray(dataset.vertices[val_idx[:faces]], np.float64)
-    rows = run_ablation(template, base, np.asarray(dataset.vertices[train_idx]), model, no_contrastive=nocon, coma=coma)
+    rows = run_ablation(template, base, np.asarray(dataset.vertices[train_idx]), model, no_contrastive=nocon, coma=coma,
+                        part_pca=part_pca)
     md = table_markdown(rows)
     click.echo(md)
     # The table three ways: markdown for the docs, CSV for a spreadsheet, JSON with the inputs.

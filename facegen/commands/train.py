@@ -41,6 +41,20 @@ def train():
 @click.option("--augment", type=click.Choice(["none", "rotate"]), default="none", show_default=True,
               help="rotate: mix each batch face with another training face, mean + cos t (x_i - mean) + "
                    "sin t (x_j - mean), which keeps a Gaussian shape distribution (docs/shape-model.md).")
+@click.option("--part-dims", help="Sub-latent size per part by hand, e.g. nose=16,ears=17 (others keep 8).")
+@click.option("--latent-budget", type=click.IntRange(min=1),
+              help="Split this many latent numbers over the parts, greedily on each part's PCA spectrum of the "
+                   "training split; prints and stores the sizes and each part's linear floor (docs/shape-model.md).")
+@click.option("--decoder-fc", type=click.Choice(["dense", "block"]), default="dense", show_default=True,
+              help="block: each sub-latent feeds only the coarse vertices of its part and a band around it, so the "
+                   "first layer's size follows the parts, not the latent.")
+@click.option("--fc-band-mm", type=click.FloatRange(min=0), default=10.0, show_default=True,
+              help="Band around each part that its block reaches (--decoder-fc block).")
+@click.option("--part-mix", type=click.FloatRange(0, 1), default=0.0, show_default=True,
+              help="Share of every batch replaced by part-mixed faces: each part from another face of the batch, "
+                   "blended across the part boundaries (docs/shape-model.md).")
+@click.option("--mix-band-mm", type=click.FloatRange(min=0, min_open=True), default=8.0, show_default=True,
+              help="Width of the blend band around each part boundary (--part-mix).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--threads", type=click.IntRange(min=0), default=0, show_default=True,
               help="CPU threads (0: all cores). Give 1 to each of two runs sharing 2 cores: OpenMP threads "
@@ -49,7 +63,8 @@ def train():
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
-def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, augment, seed,
+def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, augment,
+                    part_dims, latent_budget, decoder_fc, fc_band_mm, part_mix, mix_band_mm, seed,
                     threads, checkpoint_minutes, resume, src):
     """Train the part-based graph VAE (or the CoMA-style baseline) on a dataset.
 
@@ -60,16 +75,22 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con,
       facegen train shape --data data/ict1000 --out models/shape-ict
       facegen train shape --data data/ict1000 --out models/shape-ict --resume
       facegen train shape --data data/ict1000 --out runs/coma --kind global
+      facegen train shape --data data/ict1000 --out runs/b128 --latent-budget 128 --decoder-fc block --part-mix 0.5
       torchrun --nproc-per-node 2 -m facegen train shape --data data/ict1000 --out runs/ddp
     """
-    from ..shape.train import TrainConfig, train_shape
+    from ..shape.train import TrainConfig, shape_model_config, train_shape
 
+    if part_dims and latent_budget:
+        raise click.UsageError("give --part-dims or --latent-budget, not both")
     if contrastive is None:
         contrastive = "sampled" if kind == "part" else "none"
     config = TrainConfig(epochs=epochs, batch_size=batch_size, lr=lr, contrastive=contrastive, w_con=w_con,
-                         w_con_growth=w_con_growth, reduction=reduction, augment=augment, seed=seed, threads=threads,
-                         checkpoint_minutes=checkpoint_minutes)
-    final = train_shape(data, out, kind=kind, config=config, resume=resume, src=src)
+                         w_con_growth=w_con_growth, reduction=reduction, augment=augment, part_mix=part_mix,
+                         mix_band_mm=mix_band_mm, seed=seed, threads=threads, checkpoint_minutes=checkpoint_minutes)
+    model_config = shape_model_config(data, kind=kind, part_dims=part_dims, decoder_fc=decoder_fc,
+                                      fc_band_mm=fc_band_mm, src=src)
+    final = train_shape(data, out, model_config=model_config, config=config, resume=resume, src=src,
+                        latent_budget=latent_budget)
     if final:
         click.echo(f"epoch {final['epoch']}: validation error {final['val_mm']:.3f} mm; model in {out}")
 

@@ -24,14 +24,22 @@ def identity_weights(seed: int, indices) -> np.ndarray:
     return np.stack([np.random.default_rng([int(seed), int(i)]).standard_normal(kit.N_IDENTITIES) for i in indices])
 
 
-def sample_ict(src, count: int, seed: int, out: str | os.PathLike, *, overwrite: bool = False, progress: bool = True):
-    """Write a dataset of ``count`` identities to ``out``; returns the loaded Dataset."""
+def sample_ict(src, count: int, seed: int, out: str | os.PathLike, *, overwrite: bool = False, progress: bool = True,
+               spread: float = 1.0):
+    """Write a dataset of ``count`` identities to ``out``; returns the loaded Dataset.
+
+    spread: the identity weights are ``spread`` times the standard-normal draws (1.5: faces
+    farther from the mean than the kit's sampler makes, for testing a model beyond its data).
+    The draws themselves stay those of (seed, i).
+    """
     from ..template import load_template
 
     if count < 1:
         raise BadInputError("must be at least 1", key="count")
     if seed < 0:
         raise BadInputError("must be a non-negative integer", key="seed")
+    if not (np.isfinite(spread) and spread > 0):
+        raise BadInputError("must be a number > 0", key="spread")
     folder = kit.find_kit(src)
     template = load_template(folder)
     basis = kit.read_identity_basis(folder)
@@ -46,20 +54,18 @@ def sample_ict(src, count: int, seed: int, out: str | os.PathLike, *, overwrite:
             for start in range(0, count, CHUNK):
                 idx = np.arange(start, min(start + CHUNK, count))
                 w = identity_weights(seed, idx)
+                if spread != 1.0:  # today's datasets keep their bytes
+                    w = w * spread
                 verts[idx] = basis.shapes(w).astype(np.float32)
                 weights[idx] = w.astype(np.float32)
                 bar.update(len(idx))
         verts.flush()
         weights.flush()
         del verts, weights
-        write_meta(
-            stage,
-            base_meta(
-                template,
-                count,
-                {"kind": "ict-facekit", "identities": kit.N_IDENTITIES,
-                 "sampler": "neutral + sum_i w_i (identity_i - neutral), w_i ~ N(0, 1), numpy default_rng([seed, i])"},
-                seed=int(seed),
-            ),
-        )
+        law = "N(0, 1)" if spread == 1.0 else f"N(0, {spread:g}^2)"
+        source: dict = {"kind": "ict-facekit", "identities": kit.N_IDENTITIES,
+                        "sampler": f"neutral + sum_i w_i (identity_i - neutral), w_i ~ {law}, numpy default_rng([seed, i])"}
+        if spread != 1.0:
+            source["spread"] = float(spread)
+        write_meta(stage, base_meta(template, count, source, seed=int(seed)))
     return load_dataset(out)

@@ -7,6 +7,9 @@ Methods, each on the same handles and base faces (validation faces of a dataset)
   (d) the same method on a model trained without the contrastive loss
   linear: PCA of the training faces with as many components as the latent, the edit solved by
           regularized least squares (the L2 analogue of eq. 2.7, closed form)
+  part-based PCA: one PCA per part (as many components as the model's sub-latent of that part)
+          on the part and its blend band, parts blended with the weights of part-mixed training
+          (mixing.py); the same least squares over the handles' parts' coefficients only
   CoMA:   the global-encoder VAE with the same optimizer (its latent has no parts: global scope)
 
 The suite is built from the template alone (no hand-picked indices), so it exists for a
@@ -124,6 +127,73 @@ def linear_edit(lm: LinearModel, template: Template, base: np.ndarray, handles: 
     return _metrics(template, face0, face, vertices, targets, time.perf_counter() - start)
 
 
+@dataclass
+class PartPCAModel:
+    """verts = mean + sum_p w_p * (coeffs_p @ basis_p) on region_p, the vertices where w_p > 0.
+
+    A studio's local linear model: each part's PCA is fitted on the part and its band, and the
+    blend weights (mixing.blend_weights) join the parts; coefficients of part p move only its
+    region.
+    """
+
+    mean: np.ndarray  # (V, 3)
+    regions: list[np.ndarray]  # per part, (n_p,) vertex indices
+    bases: list[np.ndarray]  # per part, (k_p, 3 n_p) orthonormal rows
+    weights: list[np.ndarray]  # per part, (n_p,) blend weights on the region
+
+    @classmethod
+    def fit(cls, verts: np.ndarray, blend: np.ndarray, dims) -> PartPCAModel:
+        """verts (N, V, 3) training faces; blend (P, V) weights summing to 1; dims: k_p per part."""
+        x = np.asarray(verts, np.float64)
+        mean = x.mean(0)
+        regions, bases, weights = [], [], []
+        for p, k in enumerate(dims):
+            idx = np.nonzero(blend[p] > 0)[0]
+            flat = (x[:, idx] - mean[idx]).reshape(len(x), -1)
+            _, _, vt = np.linalg.svd(flat, full_matrices=False)
+            regions.append(idx)
+            bases.append(vt[: int(k)])
+            weights.append(blend[p, idx])
+        return cls(mean, regions, bases, weights)
+
+    def encode(self, verts: np.ndarray) -> list[np.ndarray]:
+        """Each part's coefficients: its PCA's projection of the face on its region."""
+        d = np.asarray(verts, np.float64) - self.mean
+        return [b @ d[idx].ravel() for idx, b in zip(self.regions, self.bases)]
+
+    def displacement(self, p: int) -> np.ndarray:
+        """(k_p, 3V): what one unit of each coefficient of part p adds to the face."""
+        out = np.zeros((len(self.bases[p]), len(self.mean), 3))
+        out[:, self.regions[p]] = self.bases[p].reshape(len(self.bases[p]), -1, 3) * self.weights[p][None, :, None]
+        return out.reshape(len(self.bases[p]), -1)
+
+    def decode(self, coeffs: list[np.ndarray]) -> np.ndarray:
+        face = self.mean.copy()
+        for idx, b, w, c in zip(self.regions, self.bases, self.weights, coeffs):
+            face[idx] += (c @ b).reshape(-1, 3) * w[:, None]
+        return face
+
+
+def part_pca_edit(pm: PartPCAModel, template: Template, base: np.ndarray, handles: list[Handle],
+                  w_reg: float = 3.0) -> dict:
+    """``linear_edit`` on the part-based PCA: only the handles' parts' coefficients move,
+    minimizing mean_h ||v_h - c_h||^2 + w_reg * mean_{others, xyz} (change)^2 (closed form)."""
+    start = time.perf_counter()
+    face0 = pm.decode(pm.encode(base))
+    vertices, targets = resolve_handles(template, handles, face0)
+    parts = edited_parts(template, vertices)
+    a = np.concatenate([pm.displacement(template.parts.index(p)) for p in parts])  # (K, 3V)
+    cols = (3 * vertices[:, None] + np.arange(3)).ravel()
+    a_h = a[:, cols]
+    d = (targets - face0[vertices]).ravel()
+    n_h, n_o = len(vertices), 3 * (template.n_verts - len(vertices))
+    gram_h = a_h @ a_h.T
+    lhs = gram_h / n_h + w_reg * (a @ a.T - gram_h) / n_o
+    dc = np.linalg.solve(lhs + 1e-12 * np.trace(lhs) * np.eye(len(a)), a_h @ d / n_h)
+    face = face0 + (dc @ a).reshape(-1, 3)
+    return _metrics(template, face0, face, vertices, targets, time.perf_counter() - start)
+
+
 def _metrics(template: Template, face0, face, vertices, targets, seconds) -> dict:
     d_in, d_out, residual = edit_metrics(template, face0, face, edited_parts(template, vertices), vertices, targets)
     return {"delta_in": d_in, "delta_out": d_out, "residual": residual, "seconds": seconds}
@@ -137,9 +207,15 @@ def _vae_edit(model, template: Template, base: np.ndarray, handles, options: Edi
 
 
 def run_ablation(template: Template, base_faces: np.ndarray, train_faces: np.ndarray, model, *, no_contrastive=None,
-                 coma=None, options: EditOptions = EditOptions(), progress: bool = True) -> list[dict]:
-    """Rows of the table: one per method, mean delta_in / delta_out / residual (mm), ms per edit."""
+                 coma=None, options: EditOptions = EditOptions(), progress: bool = True,
+                 part_pca: bool = True) -> list[dict]:
+    """Rows of the table: one per method, mean delta_in / delta_out / residual (mm), ms per edit.
+
+    part_pca: add the part-based PCA row (its sizes: the model's sub-latent sizes), after the
+    others, which it does not change."""
     from tqdm import tqdm
+
+    from .mixing import blend_weights
 
     suite = edit_suite(template)
     methods = [("(a) full method", model, options),
@@ -150,15 +226,23 @@ def run_ablation(template: Template, base_faces: np.ndarray, train_faces: np.nda
     if coma is not None:
         methods.append(("CoMA-style global VAE", coma, EditOptions(**{**options.__dict__, "scope": "global"})))
     lm = LinearModel.fit(train_faces, model.config.latent_size)
-    total = (len(methods) + 1) * len(suite) * len(base_faces)
+    linear = [("linear (PCA, least squares)", None, options)]
+    pm = None
+    if part_pca:
+        blend = blend_weights(template.verts, template.part_ids, len(template.parts.names))
+        pm = PartPCAModel.fit(train_faces, blend, model.config.dims)
+        linear.append(("part-based PCA (blended, least squares)", pm, options))
+    total = (len(methods) + len(linear)) * len(suite) * len(base_faces)
     bar = tqdm(total=total, desc="ablation", unit="edit", disable=not progress)
     rows = []
-    for label, net, opts in methods + [("linear (PCA, least squares)", None, options)]:
+    for label, net, opts in methods + linear:
         runs = []
         for base in base_faces:
             for item in suite:
                 if net is None:
                     runs.append(linear_edit(lm, template, base, [item.handle], opts.w_reg))
+                elif net is pm:
+                    runs.append(part_pca_edit(pm, template, base, [item.handle], opts.w_reg))
                 else:
                     runs.append(_vae_edit(net, template, base, [item.handle], opts))
                 bar.update(1)

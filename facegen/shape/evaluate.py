@@ -111,3 +111,62 @@ def locality_report(model, dataset, template: Template, count: int = 50, seed: i
             out[name] = {"delta_in_mm": d_in, "delta_out_mm": d_out, "ratio": d_out / max(d_in, 1e-9)}
     out["mean"] = {k: float(np.mean([v[k] for v in out.values()])) for k in ("delta_in_mm", "delta_out_mm", "ratio")}
     return out
+
+
+def lowest_vertices(template: Template, part: str, share: float = 0.15) -> np.ndarray:
+    """(V,) bool: the lowest ``share`` of ``part``'s vertices by height (y), e.g. the neck's base."""
+    inside = template.parts.mask(part)
+    y = template.verts[:, 1]
+    return inside & (y <= np.quantile(y[inside], share))
+
+
+def leak_report(model, template: Template, faces: np.ndarray, region: np.ndarray, seed: int = 0,
+                options=None) -> dict:
+    """Where edits and sub-latent changes move a ``region`` (V,) bool outside the edited part
+    (docs/editing.md, the neck), on base faces ``faces`` (N, V, 3) mm.
+
+    perturb: per part, the mean displacement (mm) inside the part, outside it and over the region
+    when N(0, 1) is added to its sub-latent (numbers from numpy default_rng(seed)). suite: the
+    ablation suite's edits (facegen.shape.ablation) of the parts the region is not in: the
+    region's mean displacement, mean delta_in / delta_out, and over all suite edits the share
+    whose most-moved vertex lies inside the edited parts, and inside the region.
+    """
+    from .ablation import edit_suite
+    from .edit import edit
+    from .problem import EditOptions
+
+    options = options or EditOptions()
+    pid, names = template.part_ids, template.parts.names
+    x = torch.from_numpy(np.array(faces, np.float32))
+    rng = np.random.default_rng(seed)
+    with torch.no_grad():
+        mu, _ = model.encode(x)
+        base = model.decode(mu)
+        perturb = {}
+        for i, (name, sl) in enumerate(zip(names, model.config.part_slices())):
+            z = mu.clone()
+            z[:, sl] += torch.from_numpy(rng.standard_normal((len(z), sl.stop - sl.start)).astype(np.float32))
+            d = (model.decode(z) - base).norm(dim=2).numpy()
+            inside = pid == i
+            perturb[name] = {"inside_mm": float(d[:, inside].mean()), "outside_mm": float(d[:, ~inside].mean()),
+                             "region_mm": float(d[:, region].mean())}
+    region_parts = set(pid[region].tolist())
+    others, argmax_inside, argmax_region = [], [], []
+    for z0 in mu.numpy():
+        for item in edit_suite(template):
+            r = edit(model, template, z0, [item.handle], options)
+            with torch.no_grad():
+                face0 = model.decode(torch.as_tensor(z0)[None])[0].numpy()
+            d = np.linalg.norm(r.verts - face0, axis=1)
+            inside = np.isin(pid, [template.parts.index(p) for p in r.parts])
+            argmax_inside.append(bool(inside[d.argmax()]))
+            argmax_region.append(bool(region[d.argmax()]))
+            if names.index(item.part) not in region_parts:
+                others.append((float(d[region].mean()), r.delta_in, r.delta_out))
+    o = np.asarray(others).reshape(-1, 3)
+    return {"perturb": perturb,
+            "suite": {"edits": len(argmax_inside), "argmax_inside_share": float(np.mean(argmax_inside)),
+                      "argmax_region_share": float(np.mean(argmax_region)), "other_part_edits": len(o),
+                      "region_mm": float(o[:, 0].mean()) if len(o) else 0.0,
+                      "delta_in_mm": float(o[:, 1].mean()) if len(o) else 0.0,
+                      "delta_out_mm": float(o[:, 2].mean()) if len(o) else 0.0}}

@@ -148,7 +148,9 @@ class FrozenDecoder:
         if len(dec.ups) != len(dec.convs) - 1:
             raise ValueError("expected one up-sampling between consecutive convolutions")
         self.coarse = tuple(dec.coarse)  # (n_coarse, C_0)
-        self.fc_weight = dec.fc.weight.detach()  # (n_coarse * C_0, Z)
+        # (n_coarse * C_0, Z); a block FC as its dense equivalent (zeros outside the blocks), so
+        # the solvers and the free-column maps below are the same for both kinds
+        self.fc_weight = dec.fc_weight().contiguous()
         self.fc_bias = dec.fc.bias.detach()
         self.layers = [_Layer(conv, dec.ups[i - 1] if i > 0 else None) for i, conv in enumerate(dec.convs)]
         if self.layers[0].n_in != self.coarse[0] or self.layers[0].c_in != self.coarse[1]:

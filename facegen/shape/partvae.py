@@ -4,7 +4,8 @@ Part encoder (one per face part, on that part's sub-mesh):
     Cheb(3 -> 16) . ELU . down x2 . Cheb(16 -> 32) . ELU . down x2 . flatten . FC -> mu, logvar (8 each)
 Decoder (one, on the whole template):
     FC(z -> n_2 x 32) . ELU . Cheb(32 -> 32) . ELU . up x2 . Cheb(32 -> 16) . ELU . up x2 . Cheb(16 -> 3)
-z is the concatenation of the parts' 8-dim sub-latents in the parts file's order. The global
+z is the concatenation of the parts' sub-latents (8 numbers each, or ``part_dims``) in the parts
+file's order; ``decoder_fc="block"`` makes the first FC block-structured (blockfc.py). The global
 variant (kind "global") replaces the part encoders by one encoder of the same shape on the
 whole mesh with the same latent size, as in CoMA (Ranjan et al. 2018).
 
@@ -23,6 +24,7 @@ import torch
 from torch import nn
 
 from ..meshops.hierarchy import Hierarchy
+from .blockfc import BlockLinear, block_vertices, coarse_template_ids
 from .chebconv import ChebConv, SparseOperator
 
 if TYPE_CHECKING:
@@ -31,9 +33,17 @@ if TYPE_CHECKING:
 LOGVAR_RANGE = (-8.0, 4.0)  # clamped: an early exp(logvar) blow-up made the KL term diverge
 
 
+FC_KINDS = ("dense", "block")
+
+
 @dataclass(frozen=True)
 class ShapeModelConfig:
-    """Architecture; everything needed, with the template, to rebuild the network."""
+    """Architecture; everything needed, with the template, to rebuild the network.
+
+    Keys added after the first shipped model (part_dims, decoder_fc, fc_band_mm)
+    are left out of ``to_dict`` at their defaults, so an old config.json reads and writes back
+    unchanged and a run's recorded recipe stays the same.
+    """
 
     kind: str = "part"  # "part" (thesis) or "global" (CoMA-style baseline)
     part_names: tuple[str, ...] = ()
@@ -42,17 +52,45 @@ class ShapeModelConfig:
     decoder_channels: tuple[int, ...] = (32, 16)
     K: int = 6
     factors: tuple[float, ...] = (2.0, 2.0)
+    # Sub-latent size of each part, in part_names order; None: latent_per_part for every part.
+    part_dims: tuple[int, ...] | None = None
+    # "dense": FC(z -> n_coarse x C0) (the thesis); "block": sub-latent i feeds only the coarse
+    # vertices of part i and those within fc_band_mm of it (facegen/shape/blockfc.py).
+    decoder_fc: str = "dense"
+    fc_band_mm: float = 10.0
+
+    def __post_init__(self):
+        if self.part_dims is not None:
+            if len(self.part_dims) != len(self.part_names):
+                raise ValueError(f"{len(self.part_dims)} part_dims for {len(self.part_names)} parts")
+            if any(int(d) != d or d < 1 for d in self.part_dims):
+                raise ValueError("part_dims must be positive integers")
+        if self.decoder_fc not in FC_KINDS:
+            raise ValueError(f"decoder_fc '{self.decoder_fc}', expected one of {', '.join(FC_KINDS)}")
+        if self.decoder_fc == "block" and self.kind != "part":
+            raise ValueError("a block FC needs the part-based latent (kind 'part')")
+
+    @property
+    def dims(self) -> tuple[int, ...]:
+        """The sub-latent size of each part."""
+        if self.part_dims is None:
+            return (self.latent_per_part,) * len(self.part_names)
+        return tuple(int(d) for d in self.part_dims)
 
     @property
     def latent_size(self) -> int:
-        return self.latent_per_part * len(self.part_names)
+        return sum(self.dims)
 
     def part_slices(self) -> list[slice]:
-        d = self.latent_per_part
-        return [slice(i * d, (i + 1) * d) for i in range(len(self.part_names))]
+        bounds = np.concatenate([[0], np.cumsum(self.dims)]).astype(int).tolist()
+        return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
     def to_dict(self) -> dict:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        out = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        for name in NEW_KEYS:
+            if out[name] == NEW_KEYS[name]:
+                del out[name]
+        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> ShapeModelConfig:
@@ -61,6 +99,10 @@ class ShapeModelConfig:
         if unknown:
             raise ValueError(f"unknown architecture key '{sorted(unknown)[0]}'")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+# Keys with their defaults that to_dict leaves out (see ShapeModelConfig).
+NEW_KEYS = {"part_dims": None, "decoder_fc": "dense", "fc_band_mm": 10.0}
 
 
 class MeshEncoder(nn.Module):
@@ -98,13 +140,18 @@ class MeshEncoder(nn.Module):
 class MeshDecoder(nn.Module):
     """z (B, latent) -> (B, n_0, 3) normalized positions on the whole template."""
 
-    def __init__(self, hierarchy: Hierarchy, channels: tuple[int, ...], K: int, latent: int):
+    def __init__(self, hierarchy: Hierarchy, channels: tuple[int, ...], K: int, latent: int,
+                 blocks: tuple[list[slice], list[np.ndarray]] | None = None):
         super().__init__()
         n_levels = len(hierarchy.levels)
         if len(channels) != n_levels - 1:
             raise ValueError(f"{len(channels)} decoder channels for {n_levels - 1} up-sampling steps")
         self.coarse = (hierarchy.sizes[-1], channels[0])
-        self.fc = nn.Linear(latent, hierarchy.sizes[-1] * channels[0])
+        self.fc: nn.Module
+        if blocks is None:
+            self.fc = nn.Linear(latent, hierarchy.sizes[-1] * channels[0])
+        else:  # (latent slice, coarse vertices) per part: facegen/shape/blockfc.py
+            self.fc = BlockLinear(blocks[0], blocks[1], hierarchy.sizes[-1], channels[0])
         convs, ups = [], []
         c_in = channels[0]
         # Coarsest level first: Cheb(c0 -> c0), up, Cheb(c0 -> c1), up, ..., Cheb(c_last -> 3).
@@ -126,6 +173,12 @@ class MeshDecoder(nn.Module):
                 x = self.ups[i](nn.functional.elu(x))
         return x
 
+    def fc_weight(self) -> torch.Tensor:
+        """The first layer's (n_coarse * C_0, Z) matrix (zeros outside the blocks of a block FC)."""
+        if isinstance(self.fc, BlockLinear):
+            return self.fc.dense_weight()
+        return self.fc.weight.detach()
+
 
 class ShapeVAE(nn.Module):
     """The part-based graph VAE (or its global baseline), with its normalization as buffers.
@@ -135,13 +188,13 @@ class ShapeVAE(nn.Module):
     """
 
     def __init__(self, config: ShapeModelConfig, whole: Hierarchy, parts: dict[str, Hierarchy],
-                 mean_face: np.ndarray, std: float):
+                 mean_face: np.ndarray, std: float, fc_blocks: list[np.ndarray] | None = None):
         super().__init__()
         self.config = config
-        d = config.latent_per_part
         if config.kind == "part":
             self.encoders = nn.ModuleList(
-                [MeshEncoder(parts[name], config.encoder_channels, config.K, d) for name in config.part_names]
+                [MeshEncoder(parts[name], config.encoder_channels, config.K, d)
+                 for name, d in zip(config.part_names, config.dims)]
             )
             for i, name in enumerate(config.part_names):
                 self.register_buffer(f"part_vertices_{i}", torch.as_tensor(parts[name].vertex_ids), persistent=False)
@@ -149,7 +202,10 @@ class ShapeVAE(nn.Module):
             self.encoders = nn.ModuleList([MeshEncoder(whole, config.encoder_channels, config.K, config.latent_size)])
         else:
             raise ValueError(f"unknown model kind '{config.kind}', expected 'part' or 'global'")
-        self.decoder = MeshDecoder(whole, config.decoder_channels, config.K, config.latent_size)
+        if config.decoder_fc == "block" and fc_blocks is None:
+            raise ValueError("a block FC needs each part's coarse vertices (build_model computes them)")
+        blocks = (config.part_slices(), fc_blocks) if config.decoder_fc == "block" else None
+        self.decoder = MeshDecoder(whole, config.decoder_channels, config.K, config.latent_size, blocks)
         self.register_buffer("mean_face", torch.as_tensor(np.asarray(mean_face), dtype=torch.float32))
         self.register_buffer("std", torch.tensor(float(std), dtype=torch.float32))
         # Sampling prior z = prior_mean + prior_scale @ eps, eps ~ N(0, I): the identity until
@@ -194,7 +250,11 @@ def build_model(config: ShapeModelConfig, template: Template, mean_face: np.ndar
         raise ValueError(f"config parts {config.part_names} differ from the template's {template.parts.names}")
     whole = hierarchy_for_template(template, config.factors)
     parts = part_hierarchies(template, config.factors) if config.kind == "part" else {}
-    return ShapeVAE(config, whole, parts, mean_face, std)
+    blocks = None
+    if config.decoder_fc == "block":
+        blocks = block_vertices(template.verts, template.part_ids, coarse_template_ids(whole.down),
+                                len(config.part_names), config.fc_band_mm)
+    return ShapeVAE(config, whole, parts, mean_face, std, blocks)
 
 
 def standardize_latent(model: ShapeVAE, verts_mm: torch.Tensor) -> dict:
@@ -210,11 +270,13 @@ def standardize_latent(model: ShapeVAE, verts_mm: torch.Tensor) -> dict:
         mus = torch.cat([model.encode(verts_mm[i : i + 64])[0] for i in range(0, len(verts_mm), 64)])
         m, s = mus.mean(0), mus.std(0).clamp_min(1e-6)
         fc = model.decoder.fc
-        fc.bias += fc.weight @ m
-        fc.weight *= s[None, :]
-        d = model.config.latent_per_part
-        for i, enc in enumerate(model.encoders):
-            sl = slice(i * d, (i + 1) * d) if model.config.kind == "part" else slice(None)
+        if isinstance(fc, BlockLinear):
+            fc.fold_affine(m, s)
+        else:
+            fc.bias += fc.weight @ m
+            fc.weight *= s[None, :]
+        slices = model.config.part_slices() if model.config.kind == "part" else [slice(None)]
+        for enc, sl in zip(model.encoders, slices):
             enc.fc_mu.weight /= s[sl, None]
             enc.fc_mu.bias.sub_(m[sl]).div_(s[sl])
             enc.fc_logvar.bias -= 2 * torch.log(s[sl])

@@ -15,7 +15,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -28,7 +28,9 @@ from ..core.errors import BadInputError
 from ..io import trainstate
 from ..io.atomic import atomic_path
 from ..io.checkpoint import save_checkpoint
+from .allocation import Allocation, allocate, floors
 from .losses import contrastive_locality, kl_divergence, reconstruction_l1
+from .mixing import blend_weights, part_mix
 from .partvae import ShapeModelConfig, ShapeVAE, build_model
 
 if TYPE_CHECKING:
@@ -76,6 +78,10 @@ class TrainConfig:
     # of N(mean, S), so for Gaussian shape data (ICT's identity modes) this makes fresh faces of the
     # training distribution from the training faces alone (docs/shape-model.md measures it).
     augment: str = "none"
+    # Share of every batch replaced by part-mixed faces (facegen/shape/mixing.py): each part from
+    # another face of the batch, blended across a band of mix_band_mm around the part boundaries.
+    part_mix: float = 0.0
+    mix_band_mm: float = 8.0
     val_fraction: float = 0.2
     seed: int = 0
     checkpoint_minutes: float = 3.0
@@ -91,6 +97,19 @@ class TrainConfig:
         for name in ("epochs", "batch_size"):
             if getattr(self, name) < 1:
                 raise BadInputError("must be at least 1", key=name)
+        if not 0.0 <= self.part_mix <= 1.0:
+            raise BadInputError("must be between 0 and 1", key="part_mix")
+        if not self.mix_band_mm > 0:
+            raise BadInputError("must be > 0", key="mix_band_mm")
+
+    def recipe(self) -> dict:
+        """What defines the run (resume refuses another): threads and checkpoint cadence do not;
+        keys added since the first runs are left out at their defaults, so those runs resume."""
+        out = {k: v for k, v in asdict(self).items() if k not in ("threads", "checkpoint_minutes")}
+        for name, default in NEW_TRAIN_KEYS.items():
+            if out[name] == default:
+                del out[name]
+        return out
 
     def w_con_at(self, epoch: int) -> float:
         return 0.0 if self.contrastive == "none" else self.w_con * self.w_con_growth**epoch
@@ -98,6 +117,9 @@ class TrainConfig:
     def lr_at(self, epoch: int, step: int) -> float:
         warm = min(1.0, (step + 1) / self.warmup_steps) if self.warmup_steps else 1.0
         return self.lr * self.lr_decay**epoch * warm
+
+
+NEW_TRAIN_KEYS = {"part_mix": 0.0, "mix_band_mm": 8.0}
 
 
 class TrainingLoss(torch.nn.Module):
@@ -204,6 +226,7 @@ def train_shape(
     *,
     model_config: ShapeModelConfig | None = None,
     kind: str = "part",
+    latent_budget: int | None = None,
     config: TrainConfig = TrainConfig(),
     resume: bool = False,
     src=None,
@@ -213,6 +236,9 @@ def train_shape(
     """Train a shape model on a dataset; returns the final metrics. See the module docstring.
 
     stop_after_epochs: end this call after that many epochs (the run stays resumable).
+    latent_budget: split this many latent numbers over the parts from the training split
+    (facegen/shape/allocation.py) instead of ``model_config``'s sizes. The sizes and their
+    per-part floors are stored in config.json under "allocation" (printed with ``progress``).
     """
     from ..data import load_dataset
 
@@ -231,9 +257,13 @@ def train_shape(
     if mc.kind == "global" and config.contrastive != "none":
         raise BadInputError("the global baseline has no part encoders; train it with contrastive 'none'",
                             key="contrastive")
-    # What defines the run (resume refuses another); threads and checkpoint cadence do not.
-    recipe = {"train": {k: v for k, v in asdict(config).items() if k not in ("threads", "checkpoint_minutes")},
-              "architecture": mc.to_dict()}
+    allocation = _allocation(mc, latent_budget, train_x, val_x, template)
+    if allocation is not None:
+        mc = replace(mc, part_dims=allocation.dims)
+        if progress and rank == 0:
+            tqdm.write(f"latent sizes ({allocation.method}) and each part's linear floor on the validation split:\n"
+                       + "\n".join(allocation.lines()))
+    recipe = {"train": config.recipe(), "architecture": mc.to_dict()}
 
     torch.manual_seed(config.seed)
     model = build_model(mc, template, mean_face.numpy(), std)
@@ -280,6 +310,14 @@ def train_shape(
                  "template_hash": dataset.template_hash},
         "training": recipe["train"],
     }
+    if allocation is not None:
+        meta["allocation"] = allocation.to_dict()
+    mix_weights = None
+    if config.part_mix > 0:
+        if mc.kind != "part":
+            raise BadInputError("part mixing needs a part-based model", key="part_mix")
+        mix_weights = torch.from_numpy(blend_weights(template.verts, template.part_ids, len(template.parts.names),
+                                                     config.mix_band_mm)).float()
     steps_per_epoch = math.ceil(len(train_idx) / config.batch_size)
     last_save = time.monotonic()
     epochs_this_call = 0
@@ -298,10 +336,14 @@ def train_shape(
             for group in optimizer.param_groups:
                 group["lr"] = config.lr_at(epoch, run.step)
             gen = torch.Generator().manual_seed(int(np.random.default_rng([config.seed, epoch, s, rank]).integers(2**62)))
-            if config.augment == "rotate":
+            if config.augment == "rotate" or mix_weights is not None:
                 # Drawn for the whole global batch, then sliced, so any world size sees the same faces.
-                mixed = rotation_mix(train_x, mean_face, batch, np.random.default_rng([config.seed, epoch, s, 7]))
-                x = model.normalize(mixed[rank::world])
+                faces = train_x[batch]
+                if config.augment == "rotate":
+                    faces = rotation_mix(train_x, mean_face, batch, np.random.default_rng([config.seed, epoch, s, 7]))
+                if mix_weights is not None:
+                    faces = part_mix(faces, mix_weights, config.part_mix, np.random.default_rng([config.seed, epoch, s, 11]))
+                x = model.normalize(faces[rank::world])
             else:
                 x = model.normalize(train_x[mine])
             loss, terms = loss_module(x, w_con, gen)
@@ -339,6 +381,54 @@ def train_shape(
     if world > 1:
         dist.barrier()
     return run.history[-1] if run.history else {}
+
+
+def parse_part_dims(text: str, names, default: int) -> tuple[int, ...]:
+    """'nose=16,ears=17' -> one size per part in ``names`` order (``default`` for the others)."""
+    sizes = dict.fromkeys(names, default)
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in sizes:
+            raise BadInputError(f"'{item}': expected PART=SIZE with PART one of {', '.join(names)}", key="--part-dims")
+        try:
+            size = int(value)
+        except ValueError:
+            size = 0
+        if size < 1:
+            raise BadInputError(f"'{item}': the size must be a positive integer", key="--part-dims")
+        sizes[name] = size
+    return tuple(sizes[n] for n in names)
+
+
+def shape_model_config(data, *, kind: str = "part", part_dims: str | None = None, decoder_fc: str = "dense",
+                       fc_band_mm: float = 10.0, src=None) -> ShapeModelConfig:
+    """The architecture for a dataset's template from the command's options (defaults: the thesis's)."""
+    from ..data import load_dataset
+
+    names = tuple(load_dataset(data).template(src).parts.names)
+    base = ShapeModelConfig(kind=kind, part_names=names)
+    dims = parse_part_dims(part_dims, names, base.latent_per_part) if part_dims else None
+    try:
+        return replace(base, part_dims=dims, decoder_fc=decoder_fc, fc_band_mm=float(fc_band_mm))
+    except ValueError as e:
+        raise BadInputError(str(e), key="--decoder-fc") from None
+
+
+def _allocation(mc: ShapeModelConfig, budget: int | None, train_x, val_x, template: Template) -> Allocation | None:
+    """The latent sizes of a run and their floors: allocated from ``budget``, or the config's own
+    ``part_dims`` measured; None for the thesis's equal sizes (nothing to record)."""
+    if budget is None and mc.part_dims is None:
+        return None
+    if mc.kind != "part":
+        raise BadInputError("per-part latent sizes need a part-based model", key="latent_budget")
+    train, val = train_x.numpy(), val_x.numpy()
+    if budget is not None:
+        try:
+            return allocate(train, val, template.part_ids, template.parts.names, budget)
+        except ValueError as e:
+            raise BadInputError(str(e), key="latent_budget") from None
+    return floors(train, val, template.part_ids, template.parts.names, mc.dims)
 
 
 def _checkpoint(out, model, optimizer, run, recipe, meta, template: Template, val_x, train_x, final: bool) -> None:
