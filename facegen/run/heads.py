@@ -238,6 +238,7 @@ def albedo_srgb8(models: Models, recipe: Recipe, index: int) -> np.ndarray:
     seed, k = texture_source(recipe, index)
     if recipe.textures.source == "procedural":
         return to_srgb8(make_albedo(models.template, seed, k, tile_px=recipe.textures.resolution or 1024))
+    assert models.gan is not None  # load_models loads it for every recipe whose source is "gan"
     enc = sample_encoded(models.gan, 1, seed, start=k, psi=recipe.textures.psi, upscaler=models.upscaler, batch=1,
                          template=models.template)[0]
     img = np.round(enc * 255.0).astype(np.uint8)
@@ -271,7 +272,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
     torch.set_num_threads(1)  # same bits in every worker (see the module docstring)
     blas = blas_controller().limit(limits=1, user_api="blas")
     try:
-        t = {}
+        t: dict[str, float] = {}
         clock = time.perf_counter()
 
         def lap(name):
@@ -355,6 +356,7 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
             if head is None:
                 thumb = thumbnail(template, verts, albedo)
             else:
+                assert models.interior is not None  # a head is completed only with the interior model
                 thumb = thumbnail(template, verts, albedo, head, materials, rest=models.interior.neutral,
                                   normals=normals, preview=models.preview)
             body = png_bytes(thumb, PNG_LEVEL)

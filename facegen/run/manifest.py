@@ -14,7 +14,7 @@ from ..io.hashing import sha256_file
 
 def read_jsonl(path: Path) -> list[dict]:
     """Lines of a JSON-lines file; a torn last line (a kill mid-write) is ignored."""
-    rows = []
+    rows: list[dict] = []
     try:
         text = path.read_text()
     except FileNotFoundError:

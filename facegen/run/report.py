@@ -19,7 +19,8 @@ from .manifest import read_jsonl
 
 def _logs(out: Path) -> tuple[dict[int, dict], dict[int, dict]]:
     """(latest ok row, latest failed row) per item index over every shard log."""
-    ok, failed = {}, {}
+    ok: dict[int, dict] = {}
+    failed: dict[int, dict] = {}
     for path in sorted((out / "logs").glob("*.jsonl")) if (out / "logs").is_dir() else []:
         for row in read_jsonl(path):
             i = row.get("index")

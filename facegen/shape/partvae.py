@@ -17,6 +17,7 @@ scalar over all coordinates, mm) come from the training split. Inputs and output
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -186,6 +187,14 @@ class ShapeVAE(nn.Module):
     whole: hierarchy of the whole template; parts: name -> hierarchy of that part's sub-mesh
     (ignored by the global variant). mean_face (V, 3) mm and std (mm) normalize the data.
     """
+
+    # Buffers, and what facegen.shape.load.load_shape_model records on a loaded model.
+    mean_face: torch.Tensor
+    std: torch.Tensor
+    prior_mean: torch.Tensor
+    prior_scale: torch.Tensor
+    source: Path
+    training_val_fraction: float
 
     def __init__(self, config: ShapeModelConfig, whole: Hierarchy, parts: dict[str, Hierarchy],
                  mean_face: np.ndarray, std: float, fc_blocks: list[np.ndarray] | None = None):

@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -281,6 +282,10 @@ class SynthesisBlock(nn.Module):
 
 class Generator(nn.Module):
     """z (N, z_dim) -> images (N, 3, height, width) in about [-1, 1] (sRGB-encoded / 2 - 1)."""
+
+    # Recorded by facegen.texture.sample.load_texture_gan on a loaded model.
+    source: Path
+    model_config: dict
 
     def __init__(self, cfg: GanConfig):
         super().__init__()

@@ -39,6 +39,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -125,6 +126,10 @@ class RRDB(nn.Module):
 
 class Upscaler(nn.Module):
     """(N, 3, h, w) sRGB in [0, 1] -> (N, 3, scale h, scale w), not clamped."""
+
+    # Recorded by facegen.texture.sample.load_upscaler on a loaded model.
+    source: Path
+    model_config: dict
 
     def __init__(self, cfg: UpscalerConfig = UpscalerConfig()):
         super().__init__()
