@@ -90,3 +90,12 @@ def test_data_ict_bad_count_is_bad_input(count, tmp_path):
 def test_data_import_missing_folder(tmp_path):
     result = CliRunner().invoke(main, ["data", "import", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
     assert result.exit_code == 3 and "scan folder not found" in result.output
+
+
+def test_a_model_name_too_long_for_a_file_name_is_bad_input(tmp_path):
+    """`--model` with a 300-character name ended in an OSError traceback (exit 1)."""
+    out = tmp_path / "heads"
+    result = CliRunner().invoke(main, ["sample", "--count", "1", "--out", str(out), "--model", "a" * 300])
+    assert result.exit_code == 2, result.output
+    assert "key 'model'" in result.output and "Traceback" not in result.output
+    assert not out.exists()

@@ -65,14 +65,18 @@ def installed_models() -> list[InstalledModel]:
 
 def resolve_model(name_or_path: str | os.PathLike | None, default: str) -> Path:
     """A model folder from a path, or a name (``default`` when None) searched in the model folders."""
-    if name_or_path is not None and (Path(name_or_path) / "config.json").exists():
-        return Path(name_or_path)
-    name = str(name_or_path or default)
-    if name_or_path is not None and (os.sep in name or Path(name).exists()):
-        raise MissingInputError("not a model folder (no config.json)", path=name)
-    for folder in model_dirs():
-        if (folder / name / "config.json").exists():
-            return folder / name
+    try:
+        if name_or_path is not None and (Path(name_or_path) / "config.json").exists():
+            return Path(name_or_path)
+        name = str(name_or_path or default)
+        if name_or_path is not None and (os.sep in name or Path(name).exists()):
+            raise MissingInputError("not a model folder (no config.json)", path=name)
+        for folder in model_dirs():
+            if (folder / name / "config.json").exists():
+                return folder / name
+    except OSError as e:  # a name too long for a file name, a folder we may not read
+        raise BadInputError(f"cannot be a model folder or name ({e.strerror})", path=str(name_or_path)[:80],
+                            key="model") from None
     raise MissingInputError(f"model '{name}' not found in {', '.join(str(d) for d in model_dirs())}")
 
 
