@@ -143,7 +143,7 @@ def check_resolution(recipe: Recipe, gan: Generator, upscaler: Upscaler | None) 
     full = full_tile_px(gan, upscaler)
     if res is not None and (res > full or full % res):
         raise BadInputError(f"{res} px per tile: the texture models make {full} px tiles; choose {full} or a "
-                            f"power-of-two fraction of it", key="textures.resolution")
+                            f"power-of-two fraction of it", path=recipe.file, key="textures.resolution")
 
 
 # --- the latent -------------------------------------------------------------------------------
