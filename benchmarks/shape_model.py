@@ -46,11 +46,12 @@ def decode_throughput(model, batch: int = DECODE_CHUNK, repeats: int = 12) -> di
 
 
 
-def linear_floors(data, template, dims: int = 64, per_part: int = 8) -> dict:
+def linear_floors(data, template, dims: int = 64, per_part: int | list[int] = 8) -> dict:
     """Validation error (mean per-vertex, mm) of the best linear models fitted on the training
     split: one PCA of ``dims`` components on the whole face, and one PCA of ``per_part``
     components per part on that part's vertices alone (what a decoder whose sub-latents each
-    move only their own part could at best do, if it were linear)."""
+    move only their own part could at best do, if it were linear). ``per_part``: one size for
+    every part, or one per part in the parts' order (a model's ``part_dims``)."""
     dataset = load_dataset(data)
     train_idx, val_idx = dataset.split(0.2)
     x = np.asarray(dataset.vertices[train_idx], dtype=np.float64)
@@ -65,9 +66,10 @@ def linear_floors(data, template, dims: int = 64, per_part: int = 8) -> dict:
 
     whole = pca_error(np.arange(x.shape[1]), dims).mean()
     err = np.zeros((len(y), x.shape[1]))
-    for k in range(len(template.parts.names)):
+    sizes = [per_part] * len(template.parts.names) if isinstance(per_part, int) else list(per_part)
+    for k, size in enumerate(sizes):
         ids = np.nonzero(template.part_ids == k)[0]
-        err[:, ids] = pca_error(ids, per_part)
+        err[:, ids] = pca_error(ids, size)
     return {"whole_pca_dims": dims, "whole_pca_val_mm": round(float(whole), 4),
             "per_part_pca_dims": per_part, "per_part_pca_val_mm": round(float(err.mean()), 4)}
 
@@ -86,7 +88,22 @@ def measure(model_path, data, template, samples: int) -> dict:
                      "recipe": config["training"]},
         "weights_mb": round((Path(model_path) / "weights.safetensors").stat().st_size / 2**20, 1),
         "prior": config.get("prior"),
+        "architecture": config["architecture"],
     }
+
+
+def part_sizes(arch: dict) -> list[int]:
+    """Each part's sub-latent size from a model's architecture (older configs: one size for all)."""
+    return list(arch.get("part_dims") or [arch["latent_per_part"]] * len(arch["part_names"]))
+
+
+def latent_words(arch: dict) -> str:
+    """'8 parts x 8 numbers = 64-number latent' or the per-part sizes, for the card's text."""
+    sizes = part_sizes(arch)
+    if len(set(sizes)) == 1:
+        return f"{len(sizes)} parts x {sizes[0]} numbers = {sum(sizes)}-number latent"
+    each = ", ".join(f"{n} {d}" for n, d in zip(arch["part_names"], sizes))
+    return f"sub-latents of {each}: a {sum(sizes)}-number latent"
 
 
 def _verdict(result: dict, base: dict | None) -> str:
@@ -120,6 +137,9 @@ def card(result: dict, base: dict | None, template, license_text: str) -> str:
                    "face j, t ~ U(0, 2 pi), which keeps a Gaussian shape distribution (docs/shape-model.md measures it "
                    "against the thesis's plain faces)") if augment == "rotate" else "none (the training faces as they are)"
     verdict = _verdict(result, base)
+    arch = result["architecture"]
+    fc_words = (f"block FC (each sub-latent feeds its part's coarse vertices and a {arch.get('fc_band_mm', 10.0):g} mm "
+                f"band; facegen/shape/blockfc.py)" if arch.get("decoder_fc") == "block" else "FC")
     floors = result["linear_floors"]
     baseline = ""
     if base:
@@ -128,7 +148,7 @@ def card(result: dict, base: dict | None, template, license_text: str) -> str:
         baseline = f"""
 ## Baseline: CoMA-style global VAE, same data and budget
 
-One encoder of the same shape on the whole mesh, the same 64-dim latent and decoder, no
+One encoder of the same shape on the whole mesh, the same {sum(part_sizes(base['architecture']))}-number latent and decoder, no
 contrastive term, the same recipe ({base['training']['epochs']} epochs, augmentation `{base_aug}`, {base['training']['minutes']:.1f} min here).
 
 | model | train mm | validation mm | resampled sub-latent: δ_in mm | δ_out mm | δ_out / δ_in |
@@ -136,19 +156,19 @@ contrastive term, the same recipe ({base['training']['epochs']} epochs, augmenta
 | this model (part-based) | {r['train']['mean_mm']:.3f} | {r['val']['mean_mm']:.3f} | {result['locality']['mean']['delta_in_mm']:.2f} | {result['locality']['mean']['delta_out_mm']:.3f} | {result['locality']['mean']['ratio']:.3f} |
 | CoMA-style global VAE | {br['train']['mean_mm']:.3f} | {br['val']['mean_mm']:.3f} | {base['locality']['mean']['delta_in_mm']:.2f} | {base['locality']['mean']['delta_out_mm']:.3f} | {base['locality']['mean']['ratio']:.3f} |
 
-For the global model the "parts" of the latent are just consecutive 8-dim slices; its δ_out
+For the global model the "parts" of the latent are just consecutive slices of those sizes; its δ_out
 shows that nothing ties them to a region.
 """
     return f"""# shape-ict: part-based graph VAE on the ICT-FaceKit skin
 
 The default shape model of facegen: the part-based graph VAE of Aliari (2023), sections 2.3-2.5,
-with one Chebyshev encoder per part (8 parts x 8 dims = 64-dim latent) and one decoder.
+with one Chebyshev encoder per part ({latent_words(arch)}) and one decoder.
 
 | | |
 |---|---|
 | template | `{template.name}`, hash `{template.hash}` (11,248 vertices, 8 parts) |
 | data | `facegen data ict --count 1000 --seed 0`: 1,000 identities from the kit's 100 identity modes, w ~ N(0, 1); first 800 train, last 200 validation |
-| architecture | part encoders Cheb(16) . down x2 . Cheb(32) . down x2 . FC -> mu, logvar (8); decoder FC . Cheb(32) . up . Cheb(16) . up . Cheb(3); K = 6, ELU; hierarchy 11,248 / 5,624 / 2,812 vertices |
+| architecture | part encoders Cheb(16) . down x2 . Cheb(32) . down x2 . FC -> mu, logvar (the part's size); decoder {fc_words} . Cheb(32) . up . Cheb(16) . up . Cheb(3); K = 6, ELU; hierarchy 11,248 / 5,624 / 2,812 vertices |
 | normalization | (x - mean face of the training split) / one global std ({result.get('std_mm', 0):.3f} mm) |
 | recipe | L1 + {recipe['w_kl']:g} KL + w_con x contrastive (eq. 2.6, U(-{recipe['contrastive_range']:g}, {recipe['contrastive_range']:g})), w_con {recipe['w_con']:g} x {recipe['w_con_growth']:g} per epoch; Adam {recipe['lr']:g}, x{recipe['lr_decay']:g} per epoch, {recipe['warmup_steps']}-step linear warm-up; batch {recipe['batch_size']}; {recipe['epochs']} epochs; seed {recipe['seed']} |
 | loss reduction | `{recipe.get('reduction', 'mean')}`: {"the L1 terms of eq. 2.4 and 2.6 as written, norms summed over the 3V coordinates (mean over the batch), so the 1e-3 KL is weak against them" if recipe.get('reduction') == 'sum' else "L1 terms averaged over coordinates"} |
@@ -170,9 +190,9 @@ with one Chebyshev encoder per part (8 parts x 8 dims = 64-dim latent) and one d
 
 {verdict}
 
-Samples: {s['count']} faces, seed {s['seed']}. For scale: the best 64-dim linear model on this data
+Samples: {s['count']} faces, seed {s['seed']}. For scale: the best {floors['whole_pca_dims']}-number linear model on this data
 (PCA of the training split) errs {floors['whole_pca_val_mm']:.2f} mm on the validation faces; the best
-linear model that, like a perfectly local decoder, rebuilds each part from its own 8 numbers alone
+linear model that, like a perfectly local decoder, rebuilds each part from its own numbers alone
 errs {floors['per_part_pca_val_mm']:.2f} mm (the kit's identity modes move the whole face together); the thesis
 reports 1.51 mm on its 892 scans.
 
@@ -221,7 +241,8 @@ def main() -> None:
     result["training_note"] = args.training_note
     result["training_threads"] = args.training_threads
     result["std_mm"] = float(load_shape_model(args.model, template).std)
-    result["linear_floors"] = linear_floors(args.data, template)
+    sizes = part_sizes(result["architecture"])
+    result["linear_floors"] = linear_floors(args.data, template, dims=sum(sizes), per_part=sizes)
     base = measure(args.baseline, args.data, template, args.samples) if args.baseline else None
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"model": result, "baseline": base}, indent=2) + "\n")
