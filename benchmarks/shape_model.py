@@ -1,7 +1,10 @@
 """Measure a trained shape model for its model card (issue: Shape model, "Numbers to reach").
 
     python benchmarks/shape_model.py --model models/shape-ict --baseline models/shape-ict-coma \
-        --data data/ict1000 --out benchmarks/results/shape_model.json --card models/shape-ict/MODEL_CARD.md
+        --data data/ict1000 --wide data/ict-wide --out benchmarks/results/shape_model.json \
+        --card models/shape-ict/MODEL_CARD.md
+
+data/ict-wide: `facegen data ict --count 200 --seed 1 --spread 1.5 --out data/ict-wide`.
 
 Writes every figure to --out (JSON) and, with --card, the model card built from them. The
 sample grid goes to docs/samples.png (with --grid).
@@ -27,8 +30,9 @@ from facegen.data import load_dataset  # noqa: E402
 from facegen.io import kit
 from facegen.io.checkpoint import read_config
 from facegen.shape.evaluate import locality_report, recon_report, sample_report
+from facegen.shape.fidelity import fidelity_report
 from facegen.shape.load import load_shape_model
-from facegen.shape.sample import DECODE_CHUNK, latents
+from facegen.shape.sample import DECODE_CHUNK, latents, sample_faces
 
 
 def decode_throughput(model, batch: int = DECODE_CHUNK, repeats: int = 12) -> dict:
@@ -74,11 +78,24 @@ def linear_floors(data, template, dims: int = 64, per_part: int | list[int] = 8)
             "per_part_pca_dims": per_part, "per_part_pca_val_mm": round(float(err.mean()), 4)}
 
 
-def measure(model_path, data, template, samples: int) -> dict:
+def fidelity(model, dataset, template, wide: str | None, count: int = 300) -> dict:
+    """Damped modes, smoothness, worst vertex and (with ``wide``) wider faces: shape.fidelity."""
+    train_idx, val_idx = dataset.split(0.2)
+    basis = kit.read_identity_basis(kit.find_kit())
+    wide_faces = np.asarray(load_dataset(wide).vertices) if wide else None
+    report = fidelity_report(model, template, basis, np.asarray(dataset.vertices[train_idx]),
+                             np.asarray(dataset.vertices[val_idx]), sample_faces(model, count, 0), wide_faces)
+    if wide:
+        report["wide"]["data"] = load_dataset(wide).meta.get("source", {}).get("sampler", str(wide))
+    return report
+
+
+def measure(model_path, data, template, samples: int, wide: str | None = None) -> dict:
     dataset = load_dataset(data)
     model = load_shape_model(model_path, template)
     config = read_config(model_path)
     return {
+        "fidelity": fidelity(model, dataset, template, wide),
         "model": str(model_path),
         "recon": recon_report(model, dataset, template),
         "samples": sample_report(model, dataset, samples),
@@ -108,12 +125,21 @@ def latent_words(arch: dict) -> str:
 
 def _verdict(result: dict, base: dict | None) -> str:
     """The card's verdict, from the numbers alone."""
-    r, s, d = result["recon"], result["samples"], result["decode"]
-    checks = [("validation reconstruction", f"{r['val']['mean_mm']:.3f} mm against <= 1.0", r["val"]["mean_mm"] <= 1.0),
+    r, s, d, f = result["recon"], result["samples"], result["decode"], result["fidelity"]
+    ident, rough, worst = f["identity_weight_std"], f["roughness_mm"], f["worst_vertex_mm"]
+    checks = [("validation reconstruction", f"{r['val']['mean_mm']:.3f} mm against <= 0.90", r["val"]["mean_mm"] <= 0.90),
               ("realism ratio", f"{s['realism_ratio']:.2f} against <= 1.5", s["realism_ratio"] <= 1.5),
               ("diversity ratio", f"{s['diversity_ratio']:.2f} against >= 0.8", s["diversity_ratio"] >= 0.8),
+              ("identity weight std of samples", f"{ident['samples']:.2f} against >= 0.9", ident["samples"] >= 0.9),
+              ("smoothness of reconstructions", f"{rough['reconstructions_ratio']:.2f}x against <= 1.1x",
+               rough["reconstructions_ratio"] <= 1.1),
+              ("smoothness of samples", f"{rough['samples_ratio']:.2f}x against <= 1.1x", rough["samples_ratio"] <= 1.1),
+              ("worst vertex", f"{worst['ratio']:.2f}x PCA-64's against <= 2x", worst["ratio"] <= 2.0),
               ("decoding", f"{d['faces_per_second']:.0f} faces/s against >= 200", d["faces_per_second"] >= 200),
-              ("training time", f"{result['training']['minutes']:.1f} min against <= 60", result["training"]["minutes"] <= 60)]
+              ("training time", f"{result['training']['minutes']:.1f} min against <= 90", result["training"]["minutes"] <= 90)]
+    if "wide" in f:
+        checks.append(("faces at 1.5x spread", f"{f['wide']['ratio']:.2f}x PCA-64's error against <= 1.5x",
+                       f["wide"]["ratio"] <= 1.5))
     missed = [f"{name} {text}" for name, text, ok in checks if not ok]
     if not missed:
         return "Every target above is met."
@@ -137,6 +163,10 @@ def card(result: dict, base: dict | None, template, license_text: str) -> str:
                    "face j, t ~ U(0, 2 pi), which keeps a Gaussian shape distribution (docs/shape-model.md measures it "
                    "against the thesis's plain faces)") if augment == "rotate" else "none (the training faces as they are)"
     verdict = _verdict(result, base)
+    f = result["fidelity"]
+    wide_row = (f"| faces at 1.5x the identity spread ({f['wide']['count']} unseen, `facegen data ict --spread 1.5`), mean error | "
+                f"{f['wide']['model_mm']:.3f} mm vs PCA-64 {f['wide']['pca64_mm']:.3f} mm ({f['wide']['ratio']:.2f}x) | <= 1.5x |\n"
+                ) if "wide" in f else ""
     arch = result["architecture"]
     fc_words = (f"block FC (each sub-latent feeds its part's coarse vertices and a {arch.get('fc_band_mm', 10.0):g} mm "
                 f"band; facegen/shape/blockfc.py)" if arch.get("decoder_fc") == "block" else "FC")
@@ -185,8 +215,11 @@ with one Chebyshev encoder per part ({latent_words(arch)}) and one decoder.
 | validation reconstruction, mean per-vertex error | **{r['val']['mean_mm']:.3f} mm** (train {r['train']['mean_mm']:.3f} mm) | <= 1.0 mm |
 | realism: median distance of a sample to its nearest training face | {s['sample_to_train_median_mm']:.3f} mm vs {s['val_to_train_median_mm']:.3f} mm for validation faces (ratio {s['realism_ratio']:.2f}) | ratio <= 1.5 |
 | diversity: mean pairwise distance, samples vs dataset | {s['sample_pairwise_mean_mm']:.3f} mm vs {s['data_pairwise_mean_mm']:.3f} mm (ratio {s['diversity_ratio']:.2f}) | ratio >= 0.8 |
-| decoding, batches of {d['batch']} | {d['faces_per_second']:.0f} faces/s | >= 200 |
-| training time | {t['minutes']:.1f} min | <= 60 min |
+| damped modes: std of the kit's identity weights fitted to {f['identity_weight_std']['count']} samples (reconstructions; real faces) | {f['identity_weight_std']['samples']:.2f} ({f['identity_weight_std']['reconstructions']:.2f}; {f['identity_weight_std']['real']:.2f}) | >= 0.9 |
+| smoothness: umbrella-Laplacian magnitude of the displacement from the mean face, reconstructions / samples vs real | {f['roughness_mm']['reconstructions_ratio']:.2f}x / {f['roughness_mm']['samples_ratio']:.2f}x ({f['roughness_mm']['real']:.3f} mm real) | <= 1.1x |
+| largest single-vertex validation error | {f['worst_vertex_mm']['model']:.1f} mm vs PCA-64 {f['worst_vertex_mm']['pca64']:.1f} mm ({f['worst_vertex_mm']['ratio']:.2f}x) | <= 2x |
+{wide_row}| decoding, batches of {d['batch']} | {d['faces_per_second']:.0f} faces/s | >= 200 |
+| training time | {t['minutes']:.1f} min | <= 90 min |
 
 {verdict}
 
@@ -230,20 +263,21 @@ def main() -> None:
     ap.add_argument("--out", required=True)
     ap.add_argument("--card")
     ap.add_argument("--grid", help="write a sample grid PNG here")
+    ap.add_argument("--wide", help="dataset of faces at a larger identity spread (facegen data ict --spread 1.5)")
     ap.add_argument("--training-note", default="", help="what the card should say about how the run shared the machine")
     ap.add_argument("--training-threads", type=int, default=2, help="threads the training run used")
     args = ap.parse_args()
     torch.set_num_threads(2)
     dataset = load_dataset(args.data)
     template = dataset.template()
-    result = measure(args.model, args.data, template, args.samples)
+    result = measure(args.model, args.data, template, args.samples, args.wide)
     result["cpu"] = cpu_name()
     result["training_note"] = args.training_note
     result["training_threads"] = args.training_threads
     result["std_mm"] = float(load_shape_model(args.model, template).std)
     sizes = part_sizes(result["architecture"])
     result["linear_floors"] = linear_floors(args.data, template, dims=sum(sizes), per_part=sizes)
-    base = measure(args.baseline, args.data, template, args.samples) if args.baseline else None
+    base = measure(args.baseline, args.data, template, args.samples, args.wide) if args.baseline else None
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"model": result, "baseline": base}, indent=2) + "\n")
     print(json.dumps({"val_mm": result["recon"]["val"]["mean_mm"], **{k: result["samples"][k] for k in ("realism_ratio", "diversity_ratio")},

@@ -51,6 +51,9 @@ def test_metrics_on_a_hand_made_case(template):
     assert m["delta_in"] == pytest.approx(2.0)
     assert m["delta_out"] == pytest.approx(50.0 / (template.n_verts - len(nose)))
     assert m["residual"] == pytest.approx(1.0)
+    assert not m["peak_inside"]  # the chin moved most: a heat map peaking outside the nose
+    face[v] += [0.0, 0.0, 6.0]
+    assert _metrics(template, face0, face, np.array([v]), np.array([[0.0, 0.0, 3.0]]), 0.1)["peak_inside"]
 
 
 def test_linear_edit_solves_the_regularized_least_squares(template):
@@ -92,11 +95,16 @@ def test_the_ablation_runs_every_method_on_the_tiny_model(tmp_path):
     template = ds.template()
     model = load_shape_model(tmp_path / "m", template)
     rows = run_ablation(template, np.asarray(ds.vertices[20:22], np.float64), np.asarray(ds.vertices[:20]), model,
-                        no_contrastive=model, options=EditOptions(iterations=3), progress=False)
+                        no_contrastive=model, options=EditOptions(iterations=3), progress=False,
+                        variants=[("same model again", model)])
     assert [r["method"] for r in rows] == ["(a) full method", "(b) no regularization", "(c) global optimization",
-                                           "(d) no contrastive loss", "linear (PCA, least squares)",
+                                           "(d) no contrastive loss", "same model again", "linear (PCA, least squares)",
                                            "part-based PCA (blended, least squares)"]
     assert all(r["edits"] == 2 * len(edit_suite(template)) for r in rows)
+    assert all(0.0 <= r["peak_inside"] <= 1.0 and r["ratio"] == r["delta_out"] / r["delta_in"] for r in rows)
+    # A variant is method (a) on its model: the same model gives the same row.
+    assert {k: v for k, v in rows[4].items() if k not in ("method", "ms_per_edit")} == \
+        {k: v for k, v in rows[0].items() if k not in ("method", "ms_per_edit")}
     md, csv = table_markdown(rows), table_csv(rows)
     assert md.count("\n") == 2 + len(rows) and csv.splitlines()[0].startswith("method,edits,delta_in")
 

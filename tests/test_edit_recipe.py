@@ -170,6 +170,7 @@ def test_running_a_recipe_writes_meshes_pictures_and_a_report(tmp_path, tiny):
     inside = template.part_ids == template.parts.index("top")
     moved = np.linalg.norm(m2 - m0, axis=1)
     assert moved[inside].mean() > moved[~inside].mean()
+    assert all(e["peak_part"] in template.parts.names for e in seed_face["edits"])
 
 
 def test_overwrite_redoes_every_item_of_an_earlier_run(tmp_path, tiny):

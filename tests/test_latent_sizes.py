@@ -92,6 +92,10 @@ def test_config_round_trip_of_part_sizes(tiny):
         ShapeModelConfig(part_names=template.parts.names, part_dims=(3,))
     with pytest.raises(ValueError, match="decoder_fc"):
         ShapeModelConfig(part_names=template.parts.names, decoder_fc="sparse")
+    headed = replace(cfg, encoder_head_channels=4)
+    assert ShapeModelConfig.from_dict(json.loads(json.dumps(headed.to_dict()))) == headed
+    with pytest.raises(ValueError, match="encoder_head_channels"):
+        replace(cfg, encoder_head_channels=0)
     assert parse_part_dims("top=5", template.parts.names, 8) == (8, 5)
     for bad in ("nose=3", "top=0", "top"):
         with pytest.raises(BadInputError, match="part-dims"):
@@ -202,13 +206,17 @@ def test_train_command_takes_the_new_options(tiny, tmp_path):
     out = tmp_path / "cli"
     args = ["train", "shape", "--data", str(ds.path), "--out", str(out), "--epochs", "1", "--batch-size", "4",
             "--threads", "1", "--checkpoint-minutes", "0", "--part-dims", "top=5", "--decoder-fc", "block",
-            "--fc-band-mm", "15", "--part-mix", "0.5", "--mix-band-mm", "20"]
+            "--fc-band-mm", "15", "--part-mix", "0.5", "--mix-band-mm", "20", "--encoder-head-channels", "4"]
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
     assert re.search(r"top +5  floor", result.output)  # the sizes and floors are printed
     config = json.loads((out / "config.json").read_text())
     assert config["architecture"]["part_dims"] == [8, 5] and config["architecture"]["decoder_fc"] == "block"
     assert config["training"]["part_mix"] == 0.5
+    # The heads read 4 projected channels per coarse vertex instead of the last convolution's 32.
+    model = load_shape_model(out, ds.template())
+    assert all(e.project is not None and e.fc_mu.in_features % 4 == 0 for e in model.encoders)
+    assert config["architecture"]["encoder_head_channels"] == 4
     both = CliRunner().invoke(main, args[:5] + [str(tmp_path / "x"), "--part-dims", "top=5", "--latent-budget", "4"])
     assert both.exit_code != 0 and "not both" in both.output
     bad = CliRunner().invoke(main, args[:5] + [str(tmp_path / "y"), "--part-dims", "nose=5"])

@@ -90,10 +90,12 @@ def eval_samples(model_name, data, count, seed, json_out, src):
 @click.option("--part-pca/--no-part-pca", default=True, show_default=True,
               help="Add the part-based PCA baseline (one PCA per part, as many numbers as the model's sub-latents, "
                    "parts blended across the part-mixing bands).")
+@click.option("--variant", "variants", multiple=True, metavar="LABEL=MODEL",
+              help="Another model run with the full method (a), as a row labelled LABEL; repeatable.")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="Folder for ablation.md / .csv / .json.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
-def eval_ablation(model_name, nocon_name, coma_name, data, faces, part_pca, out, src):
+def eval_ablation(model_name, nocon_name, coma_name, data, faces, part_pca, variants, out, src):
     """Table 3.1 of the thesis: a fixed suite of edits (3 per part) on several base faces by each
     method: (a) full, (b) no regularization, (c) global optimization, (d) no contrastive loss,
     a linear PCA model, a part-based PCA model, and the CoMA-style VAE. Mean delta_in, delta_out, residual (mm), ms per edit.
@@ -103,6 +105,7 @@ def eval_ablation(model_name, nocon_name, coma_name, data, faces, part_pca, out,
       facegen eval ablation --data data/ict1000 --out out/ablation
       facegen eval ablation --data data/ict1000 --no-contrastive models/shape-ict-nocon \\
           --coma models/shape-ict-coma --out docs/ablation
+      facegen eval ablation --data data/ict1000 --variant "8 per part=runs/shape-ict-v1" --out out/ablation
     """
     from pathlib import Path
 
@@ -119,18 +122,25 @@ def eval_ablation(model_name, nocon_name, coma_name, data, faces, part_pca, out,
     model = load_shape_model(model_name, template)
     nocon = load_shape_model(nocon_name, template) if nocon_name else None
     coma = load_shape_model(coma_name, template) if coma_name else None
+    extra = []
+    for item in variants:
+        label, sep, name = item.rpartition("=")
+        if not sep or not label.strip() or not name.strip():
+            raise BadInputError(f"'{item}': expected LABEL=MODEL", key="--variant")
+        extra.append((label.strip(), load_shape_model(name.strip(), template)))
     train_idx, val_idx = dataset.split(float(getattr(model, "training_val_fraction", 0.2)))
     if faces > len(val_idx):
         raise BadInputError(f"the validation split has {len(val_idx)} faces", key="--faces")
     base = np.asarray(dataset.vertices[val_idx[:faces]], np.float64)
     rows = run_ablation(template, base, np.asarray(dataset.vertices[train_idx]), model, no_contrastive=nocon, coma=coma,
-                        part_pca=part_pca)
+                        part_pca=part_pca, variants=extra)
     md = table_markdown(rows)
     click.echo(md)
     # The table three ways: markdown for the docs, CSV for a spreadsheet, JSON with the inputs.
     out = Path(out)
     meta = {"model": str(model.source), "no_contrastive": str(nocon.source) if nocon else None,
-            "coma": str(coma.source) if coma else None, "data": str(data), "faces": faces, "rows": rows}
+            "coma": str(coma.source) if coma else None, "data": str(data), "faces": faces,
+            "variants": {label: str(m.source) for label, m in extra}, "rows": rows}
     atomic_write_bytes(out / "ablation.md", md.encode())
     atomic_write_bytes(out / "ablation.csv", table_csv(rows).encode())
     atomic_write_bytes(out / "ablation.json", (json.dumps(meta, indent=1) + "\n").encode())

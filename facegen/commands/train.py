@@ -50,6 +50,9 @@ def train():
                    "first layer's size follows the parts, not the latent.")
 @click.option("--fc-band-mm", type=click.FloatRange(min=0), default=10.0, show_default=True,
               help="Band around each part that its block reaches (--decoder-fc block).")
+@click.option("--encoder-head-channels", type=click.IntRange(min=1),
+              help="Project each encoder's coarsest features to this many channels per vertex before its mu / "
+                   "logvar heads (default: no projection), so the heads stay small when sub-latents grow.")
 @click.option("--part-mix", type=click.FloatRange(0, 1), default=0.0, show_default=True,
               help="Share of every batch replaced by part-mixed faces: each part from another face of the batch, "
                    "blended across the part boundaries (docs/shape-model.md).")
@@ -64,7 +67,7 @@ def train():
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
 def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con, w_con_growth, reduction, augment,
-                    part_dims, latent_budget, decoder_fc, fc_band_mm, part_mix, mix_band_mm, seed,
+                    part_dims, latent_budget, decoder_fc, fc_band_mm, encoder_head_channels, part_mix, mix_band_mm, seed,
                     threads, checkpoint_minutes, resume, src):
     """Train the part-based graph VAE (or the CoMA-style baseline) on a dataset.
 
@@ -88,7 +91,7 @@ def train_shape_cmd(data, out, kind, epochs, batch_size, lr, contrastive, w_con,
                          w_con_growth=w_con_growth, reduction=reduction, augment=augment, part_mix=part_mix,
                          mix_band_mm=mix_band_mm, seed=seed, threads=threads, checkpoint_minutes=checkpoint_minutes)
     model_config = shape_model_config(data, kind=kind, part_dims=part_dims, decoder_fc=decoder_fc,
-                                      fc_band_mm=fc_band_mm, src=src)
+                                      fc_band_mm=fc_band_mm, encoder_head_channels=encoder_head_channels, src=src)
     final = train_shape(data, out, model_config=model_config, config=config, resume=resume, src=src,
                         latent_budget=latent_budget)
     if final:

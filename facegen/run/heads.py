@@ -306,6 +306,8 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                                    for v, tg in zip(result.vertices, result.targets)],
                        "delta_in_mm": round(result.delta_in, 6), "delta_out_mm": round(result.delta_out, 6),
                        "residual_mm": round(result.residual, 6), "max_displacement_mm": round(float(moved.max()), 6),
+                       # Where the heat map peaks: inside result.parts for an edit that stays in its part.
+                       "peak_part": template.parts.names[int(template.part_ids[int(np.argmax(moved))])],
                        "iterations": result.iterations}
                 lap("edit")
                 if pictures:

@@ -11,6 +11,10 @@ Methods, each on the same handles and base faces (validation faces of a dataset)
           on the part and its blend band, parts blended with the weights of part-mixed training
           (mixing.py); the same least squares over the handles' parts' coefficients only
   CoMA:   the global-encoder VAE with the same optimizer (its latent has no parts: global scope)
+  variants: the full method (a) on other models (e.g. 8 numbers per part, no part mixing), by label
+
+Per method: mean delta_in, delta_out, their ratio, the handle residual, and the share of edits
+whose most-moved vertex lies inside the edited part(s) (a heat map that peaks where it should).
 
 The suite is built from the template alone (no hand-picked indices), so it exists for a
 studio's template too: per part, three handles on vertices at least three rings inside the part,
@@ -195,24 +199,34 @@ def part_pca_edit(pm: PartPCAModel, template: Template, base: np.ndarray, handle
 
 
 def _metrics(template: Template, face0, face, vertices, targets, seconds) -> dict:
-    d_in, d_out, residual = edit_metrics(template, face0, face, edited_parts(template, vertices), vertices, targets)
-    return {"delta_in": d_in, "delta_out": d_out, "residual": residual, "seconds": seconds}
+    parts = edited_parts(template, vertices)
+    d_in, d_out, residual = edit_metrics(template, face0, face, parts, vertices, targets)
+    return {"delta_in": d_in, "delta_out": d_out, "residual": residual, "seconds": seconds,
+            "peak_inside": peak_inside(template, face0, face, parts)}
 
 
 def _vae_edit(model, template: Template, base: np.ndarray, handles, options: EditOptions) -> dict:
     with torch.no_grad():
         z, _ = model.encode(torch.as_tensor(base, dtype=torch.float32)[None])
+        face0 = model.decode(z)[0].numpy()
     r = edit(model, template, z[0].numpy(), handles, options)  # measured from the decoded base
-    return {"delta_in": r.delta_in, "delta_out": r.delta_out, "residual": r.residual, "seconds": r.seconds}
+    return {"delta_in": r.delta_in, "delta_out": r.delta_out, "residual": r.residual, "seconds": r.seconds,
+            "peak_inside": peak_inside(template, face0, r.verts, r.parts)}
+
+
+def peak_inside(template: Template, face0, face, parts) -> bool:
+    """Whether the vertex that moved most lies inside the edited part(s)."""
+    moved = np.linalg.norm(np.asarray(face, np.float64) - np.asarray(face0, np.float64), axis=1)
+    return bool(template.part_ids[int(np.argmax(moved))] in [template.parts.index(p) for p in parts])
 
 
 def run_ablation(template: Template, base_faces: np.ndarray, train_faces: np.ndarray, model, *, no_contrastive=None,
                  coma=None, options: EditOptions = EditOptions(), progress: bool = True,
-                 part_pca: bool = True) -> list[dict]:
+                 part_pca: bool = True, variants: list[tuple[str, object]] = ()) -> list[dict]:
     """Rows of the table: one per method, mean delta_in / delta_out / residual (mm), ms per edit.
 
     part_pca: add the part-based PCA row (its sizes: the model's sub-latent sizes), after the
-    others, which it does not change."""
+    others, which it does not change. variants: (label, model) pairs, each run as method (a)."""
     from tqdm import tqdm
 
     from .mixing import blend_weights
@@ -225,6 +239,7 @@ def run_ablation(template: Template, base_faces: np.ndarray, train_faces: np.nda
         methods.append(("(d) no contrastive loss", no_contrastive, options))
     if coma is not None:
         methods.append(("CoMA-style global VAE", coma, EditOptions(**{**options.__dict__, "scope": "global"})))
+    methods += [(label, net, options) for label, net in variants]
     lm = LinearModel.fit(train_faces, model.config.latent_size)
     linear = [("linear (PCA, least squares)", None, options)]
     pm = None
@@ -246,25 +261,29 @@ def run_ablation(template: Template, base_faces: np.ndarray, train_faces: np.nda
                 else:
                     runs.append(_vae_edit(net, template, base, [item.handle], opts))
                 bar.update(1)
-        rows.append({"method": label, "edits": len(runs),
-                     **{k: float(np.mean([r[k] for r in runs])) for k in ("delta_in", "delta_out", "residual")},
+        means = {k: float(np.mean([r[k] for r in runs])) for k in ("delta_in", "delta_out", "residual")}
+        rows.append({"method": label, "edits": len(runs), **means,
+                     "ratio": means["delta_out"] / max(means["delta_in"], 1e-12),
+                     "peak_inside": float(np.mean([r["peak_inside"] for r in runs])),
                      "ms_per_edit": 1000 * float(np.median([r["seconds"] for r in runs]))})
     bar.close()
     return rows
 
 
 def table_markdown(rows: list[dict]) -> str:
-    out = ["| method | edits | δ_in (mm) | δ_out (mm) | handle residual (mm) | ms per edit (median) |",
-           "|---|---:|---:|---:|---:|---:|"]
+    out = ["| method | edits | δ_in (mm) | δ_out (mm) | δ_out / δ_in | handle residual (mm) | "
+           "most-moved vertex inside the part | ms per edit (median) |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        out.append(f"| {r['method']} | {r['edits']} | {r['delta_in']:.2f} | {r['delta_out']:.3f} | "
-                   f"{r['residual']:.2f} | {r['ms_per_edit']:.0f} |")
+        out.append(f"| {r['method']} | {r['edits']} | {r['delta_in']:.2f} | {r['delta_out']:.3f} | {r['ratio']:.3f} | "
+                   f"{r['residual']:.2f} | {100 * r['peak_inside']:.0f} % | {r['ms_per_edit']:.0f} |")
     return "\n".join(out) + "\n"
 
 
 def table_csv(rows: list[dict]) -> str:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=["method", "edits", "delta_in", "delta_out", "residual", "ms_per_edit"],
+    w = csv.DictWriter(buf, fieldnames=["method", "edits", "delta_in", "delta_out", "ratio", "residual", "peak_inside",
+                                            "ms_per_edit"],
                        lineterminator="\n")
     w.writeheader()
     w.writerows(rows)

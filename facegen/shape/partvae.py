@@ -59,6 +59,10 @@ class ShapeModelConfig:
     # vertices of part i and those within fc_band_mm of it (facegen/shape/blockfc.py).
     decoder_fc: str = "dense"
     fc_band_mm: float = 10.0
+    # Channels per coarse vertex that each encoder's mu / logvar heads read; None: the last
+    # convolution's. A per-vertex projection to fewer channels keeps the heads small when a
+    # part's sub-latent grows (the heads are n_coarse x C x latent each).
+    encoder_head_channels: int | None = None
 
     def __post_init__(self):
         if self.part_dims is not None:
@@ -70,6 +74,9 @@ class ShapeModelConfig:
             raise ValueError(f"decoder_fc '{self.decoder_fc}', expected one of {', '.join(FC_KINDS)}")
         if self.decoder_fc == "block" and self.kind != "part":
             raise ValueError("a block FC needs the part-based latent (kind 'part')")
+        if self.encoder_head_channels is not None and (int(self.encoder_head_channels) != self.encoder_head_channels
+                                                       or self.encoder_head_channels < 1):
+            raise ValueError("encoder_head_channels must be a positive integer")
 
     @property
     def dims(self) -> tuple[int, ...]:
@@ -103,16 +110,19 @@ class ShapeModelConfig:
 
 
 # Keys with their defaults that to_dict leaves out (see ShapeModelConfig).
-NEW_KEYS = {"part_dims": None, "decoder_fc": "dense", "fc_band_mm": 10.0}
+NEW_KEYS = {"part_dims": None, "decoder_fc": "dense", "fc_band_mm": 10.0, "encoder_head_channels": None}
 
 
 class MeshEncoder(nn.Module):
     """Chebyshev convolutions with down-sampling on one (sub-)mesh, then FC to mu / logvar.
 
+    head_channels: project each coarse vertex's features to this many channels (one linear map
+    shared by the vertices) before the FC heads; None: no projection.
     forward: x (B, n_0, 3) normalized -> mu, logvar (B, latent).
     """
 
-    def __init__(self, hierarchy: Hierarchy, channels: tuple[int, ...], K: int, latent: int):
+    def __init__(self, hierarchy: Hierarchy, channels: tuple[int, ...], K: int, latent: int,
+                 head_channels: int | None = None):
         super().__init__()
         if len(channels) != len(hierarchy.down):
             raise ValueError(f"{len(channels)} encoder convolutions need {len(channels)} down-sampling steps")
@@ -124,7 +134,8 @@ class MeshEncoder(nn.Module):
             c_in = c_out
         self.convs = nn.ModuleList(convs)
         self.downs = nn.ModuleList(downs)
-        flat = hierarchy.sizes[-1] * channels[-1]
+        self.project = nn.Linear(channels[-1], head_channels) if head_channels else None
+        flat = hierarchy.sizes[-1] * (head_channels or channels[-1])
         self.fc_mu = nn.Linear(flat, latent)
         self.fc_logvar = nn.Linear(flat, latent)
         # Start with small posterior variances so the KL term does not swamp the first steps.
@@ -134,6 +145,8 @@ class MeshEncoder(nn.Module):
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         for conv, down in zip(self.convs, self.downs):
             x = down(nn.functional.elu(conv(x)))
+        if self.project is not None:
+            x = self.project(x)
         flat = x.reshape(x.shape[0], -1)
         return self.fc_mu(flat), self.fc_logvar(flat).clamp(*LOGVAR_RANGE)
 
@@ -202,13 +215,14 @@ class ShapeVAE(nn.Module):
         self.config = config
         if config.kind == "part":
             self.encoders = nn.ModuleList(
-                [MeshEncoder(parts[name], config.encoder_channels, config.K, d)
+                [MeshEncoder(parts[name], config.encoder_channels, config.K, d, config.encoder_head_channels)
                  for name, d in zip(config.part_names, config.dims)]
             )
             for i, name in enumerate(config.part_names):
                 self.register_buffer(f"part_vertices_{i}", torch.as_tensor(parts[name].vertex_ids), persistent=False)
         elif config.kind == "global":
-            self.encoders = nn.ModuleList([MeshEncoder(whole, config.encoder_channels, config.K, config.latent_size)])
+            self.encoders = nn.ModuleList([MeshEncoder(whole, config.encoder_channels, config.K, config.latent_size,
+                                                       config.encoder_head_channels)])
         else:
             raise ValueError(f"unknown model kind '{config.kind}', expected 'part' or 'global'")
         if config.decoder_fc == "block" and fc_blocks is None:

@@ -402,7 +402,8 @@ def parse_part_dims(text: str, names, default: int) -> tuple[int, ...]:
 
 
 def shape_model_config(data, *, kind: str = "part", part_dims: str | None = None, decoder_fc: str = "dense",
-                       fc_band_mm: float = 10.0, src=None) -> ShapeModelConfig:
+                       fc_band_mm: float = 10.0, encoder_head_channels: int | None = None,
+                       src=None) -> ShapeModelConfig:
     """The architecture for a dataset's template from the command's options (defaults: the thesis's)."""
     from ..data import load_dataset
 
@@ -410,7 +411,8 @@ def shape_model_config(data, *, kind: str = "part", part_dims: str | None = None
     base = ShapeModelConfig(kind=kind, part_names=names)
     dims = parse_part_dims(part_dims, names, base.latent_per_part) if part_dims else None
     try:
-        return replace(base, part_dims=dims, decoder_fc=decoder_fc, fc_band_mm=float(fc_band_mm))
+        return replace(base, part_dims=dims, decoder_fc=decoder_fc, fc_band_mm=float(fc_band_mm),
+                       encoder_head_channels=encoder_head_channels)
     except ValueError as e:
         raise BadInputError(str(e), key="--decoder-fc") from None
 
