@@ -26,6 +26,7 @@ STAGES: tuple[tuple[str, ...], ...] = (
     ("interior",),
     ("assets",),
     ("run",),
+    ("studio",),
     ("commands",),
     ("",),  # the package itself: the lazy public API and `python -m facegen`
 )

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import click
 
-from . import data, evaluate, info, run, texture, train
+from . import data, evaluate, info, run, studio, texture, train
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
@@ -32,6 +32,6 @@ def main():
 
 
 for command in (info.info, data.data, train.train, run.sample, run.edit, run.validate, run.report,
-                evaluate.evaluate):
+                evaluate.evaluate, studio.studio):
     main.add_command(command)
 texture.register(main)
