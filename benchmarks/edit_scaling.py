@@ -1,7 +1,8 @@
 """How the latency of one vertex-drag edit (thesis eq. 2.7) grows with the template's vertex count.
 
     .venv/bin/python benchmarks/edit_scaling.py --out benchmarks/results/edit_scaling.json \
-        [--repeats 10] [--threads 2] [--sizes decimated,template,subdivided] [--note TEXT]
+        [--repeats 10] [--threads 2] [--sizes decimated,template,subdivided] \
+        [--solvers local,local_new_face,adam] [--fc block] [--part-dims 14,13,17,10,10,12,5,47] [--note TEXT]
 
 The Editing issue asks for latency that grows at most linearly with the vertex count (the
 thesis: 1.5 s at 3x the vertices). Measured here on three versions of the ICT template:
@@ -11,16 +12,21 @@ thesis: 1.5 s at 3x the vertices). Measured here on three versions of the ICT te
 - ``template``: the ICT skin itself (11,248 vertices, quads);
 - ``subdivided``: one level of linear quad subdivision (edge midpoints and face centres,
   ~4x vertices); the original vertices keep their indices, and the mesh stays symmetric.
-Each size gets a part VAE of the thesis's architecture with random weights (latency depends
-on the layer sizes and sparse matrices, not on trained values) and its mesh hierarchies
-(cached under ~/.cache/facegen by content hash; the time to get them is reported, with
-whether they came from the cache). One edit is ``facegen.shape.edit.edit`` with the default fast
-Adam solver: 50 iterations, a mirrored handle pair at the left mouth corner moved by
-(1.5, 1.0, 2.0) mm, only the mouth part's 8-dim sub-latent free. Times are of the whole edit
-call; after one warm-up per size, sizes are interleaved across repeats (machine speed drifts).
-Reported: median / min ms per size, ms per 1k vertices, a least-squares fit
-ms = a + b * n_verts, the log-log growth exponent, and whether each latency ratio is at most
-the vertex-count ratio.
+Each size gets a part VAE of the default model's architecture with random weights (latency
+depends on the layer sizes, sparse matrices and, for the block FC, on which coarse vertices
+each block covers: not on trained values): by default the block first layer (``--fc block``,
+10 mm band) with the default model's sub-latent sizes (``--part-dims``); ``--fc dense
+--part-dims 8,8,8,8,8,8,8,8`` is the thesis's (the shipped model's) decoder. The mesh
+hierarchies are cached under ~/.cache/facegen by content hash (the time to get them is
+reported, with whether they came from the cache). One edit is ``facegen.shape.edit.edit``: a
+mirrored handle pair at the left mouth corner moved by (1.5, 1.0, 2.0) mm, only the mouth
+part's sub-latent free, per solver of ``--solvers``: ``local`` (the face's activations and
+Jacobian kept between calls, as in a drag), ``local_new_face`` (those emptied before every
+edit), ``adam`` (50 iterations), ``lm``. Times are of the whole edit call; after one warm-up per
+size, sizes and solvers are interleaved across repeats (machine speed drifts). Reported per
+solver: median / min ms per size, ms per 1k vertices, a least-squares fit ms = a + b * n_verts,
+the log-log growth exponent, whether each latency ratio is at most the vertex-count ratio, and
+the mouth mask's supports per level.
 
 On a machine whose cores are busy, use ``--threads 1``: with 2 threads each parallel op waits
 for a time slice, and every size then takes the same ~25 s per edit.
@@ -154,12 +160,12 @@ def _cached(t, factors) -> bool:
     return all(cache_path(cache_key(t.hash, factors, s)).is_file() for s in scopes)
 
 
-def prepare(name: str, base, seed: int = 0) -> dict:
+def prepare(name: str, base, seed: int = 0, fc: str = "block", part_dims: tuple[int, ...] | None = None) -> dict:
     t0 = time.perf_counter()
     t = {"template": lambda: base, "subdivided": lambda: subdivide(base), "decimated": lambda: decimated(base)}[name]()
     template_s = time.perf_counter() - t0
 
-    config = ShapeModelConfig(kind="part", part_names=t.parts.names)
+    config = ShapeModelConfig(kind="part", part_names=t.parts.names, part_dims=part_dims, decoder_fc=fc)
     cached = _cached(t, config.factors)
     torch.manual_seed(seed)
     t0 = time.perf_counter()
@@ -201,10 +207,19 @@ def prepare(name: str, base, seed: int = 0) -> dict:
     }
 
 
-def run_edit(case, options) -> tuple[float, object]:
+def run_edit(case, options, new_face: bool = False) -> tuple[float, object]:
+    if new_face:
+        fast_editor(case["model"]).clear_bases()
     t = time.perf_counter()
     result = edit(case["model"], case["template"], case["z"], case["handles"], options)
     return (time.perf_counter() - t) * 1e3, result
+
+
+def solver_options(name: str, iterations: int) -> tuple[EditOptions, bool]:
+    """A --solvers name -> (options, whether the face's caches are emptied before each edit)."""
+    if name == "local_new_face":
+        return EditOptions(iterations=iterations, solver="local"), True
+    return EditOptions(iterations=iterations, solver=name), False
 
 
 # ---- report ------------------------------------------------------------------------------
@@ -237,80 +252,100 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--iterations", type=int, default=50)
     parser.add_argument("--sizes", default=",".join(SIZES), help=f"comma-separated, from {', '.join(SIZES)}")
+    parser.add_argument("--solvers", default="local,local_new_face,adam", help="comma-separated")
+    parser.add_argument("--fc", default="block", choices=("block", "dense"), help="the decoder's first layer")
+    parser.add_argument("--part-dims", default="14,13,17,10,10,12,5,47",
+                        help="sub-latent sizes in the template's part order (the default model's)")
     parser.add_argument("--note", default="", help="free text stored in the JSON (e.g. machine load)")
     args = parser.parse_args()
     names = [s.strip() for s in args.sizes.split(",") if s.strip()]
     if not names or any(s not in SIZES for s in names):
         parser.error(f"--sizes takes names from {', '.join(SIZES)}")
+    solvers = [s.strip() for s in args.solvers.split(",") if s.strip()]
+    known = (*EditOptions.SOLVERS, "local_new_face")
+    if not solvers or any(s not in known for s in solvers):
+        parser.error(f"--solvers takes names from {', '.join(known)}")
+    part_dims = tuple(int(x) for x in args.part_dims.split(",")) if args.part_dims else None
 
     torch.set_num_threads(args.threads)
     base = load_template()
     cases = []
     for name in names:
-        case = prepare(name, base)
+        case = prepare(name, base, fc=args.fc, part_dims=part_dims)
         print(f"{name}: {case['info']['n_verts']} vertices, hierarchy {case['info']['hierarchy_sizes']}, "
               f"model built in {case['info']['model_build_s']} s"
               f"{' (hierarchies from cache)' if case['info']['hierarchy_from_cache'] else ''}", flush=True)
         cases.append(case)
     cases.sort(key=lambda c: c["info"]["n_verts"])
 
-    options = EditOptions(iterations=args.iterations)
     last = {}
-    for case in cases:  # warm-up: allocator, MKL, the editor's per-mask cache
-        run_edit(case, options)
-    times = {c["name"]: [] for c in cases}
-    breakdown = {c["name"]: {"forward_s": [], "backward_s": [], "step_s": []} for c in cases}
+    for case in cases:  # warm-up: allocator, MKL, the editor's per-mask caches
+        for solver in solvers:
+            run_edit(case, *solver_options(solver, args.iterations))
+    keys = [(c["name"], s) for c in cases for s in solvers]
+    times: dict = {k: [] for k in keys}
+    breakdown: dict = {k: {} for k in keys}
     load_before = os.getloadavg()
     for rep in range(args.repeats):
-        order = cases[rep % len(cases):] + cases[:rep % len(cases)]  # rotate who goes first
-        for case in order:
-            ms, result = run_edit(case, options)
-            times[case["name"]].append(round(ms, 2))
-            last[case["name"]] = result
+        order = keys[rep % len(keys):] + keys[:rep % len(keys)]  # rotate who goes first
+        for key in order:
+            case = next(c for c in cases if c["name"] == key[0])
+            ms, result = run_edit(case, *solver_options(key[1], args.iterations))
+            times[key].append(round(ms, 2))
+            last[key] = result
             for k, v in case["model"]._fast_editor.last_timing.items():
-                breakdown[case["name"]][k].append(v * 1e3)
+                if k.endswith("_s"):
+                    breakdown[key].setdefault(k, []).append(v * 1e3)
     load_after = os.getloadavg()
 
-    rows = []
+    rows_by_solver: dict = {s: [] for s in solvers}
     for case in cases:
-        t, r, info = times[case["name"]], last[case["name"]], case["info"]
-        med = statistics.median(t)
-        rows.append({
-            "name": case["name"], **info,
-            "median_ms": round(med, 2), "min_ms": round(min(t), 2),
-            "ms_per_1k_verts": round(med / info["n_verts"] * 1e3, 3),
-            "breakdown_median_ms": {k.replace("_s", "_ms"): round(statistics.median(v), 2)
-                                    for k, v in breakdown[case["name"]].items()},
-            "times_ms": t,
-            "edit": {"parts": list(r.parts), "handles": [int(x) for x in r.vertices],
-                     "residual_mm": round(r.residual, 4), "delta_in_mm": round(r.delta_in, 4),
-                     "delta_out_mm": round(r.delta_out, 4), "finite": bool(np.isfinite(r.verts).all())},
-        })
+        info = case["info"]
+        free = np.zeros(case["model"].config.latent_size, bool)
+        free[case["model"].config.part_slices()[case["template"].parts.index("mouth")]] = True
+        supports = fast_editor(case["model"]).plan(free).sizes
+        for solver in solvers:
+            key = (case["name"], solver)
+            t, r = times[key], last[key]
+            med = statistics.median(t)
+            rows_by_solver[solver].append({
+                "name": case["name"], **info, "mouth_supports": supports,
+                "median_ms": round(med, 2), "min_ms": round(min(t), 2),
+                "ms_per_1k_verts": round(med / info["n_verts"] * 1e3, 3),
+                "breakdown_median_ms": {k.replace("_s", "_ms"): round(statistics.median(v), 2)
+                                        for k, v in breakdown[key].items()},
+                "times_ms": t,
+                "edit": {"parts": list(r.parts), "handles": [int(x) for x in r.vertices],
+                         "residual_mm": round(r.residual, 4), "delta_in_mm": round(r.delta_in, 4),
+                         "delta_out_mm": round(r.delta_out, 4), "finite": bool(np.isfinite(r.verts).all())},
+            })
     report = {
-        "what": f"one eq. 2.7 edit (facegen.shape.edit.edit, fast Adam): {args.iterations} iterations, mirrored handle "
-                f"pair at {LANDMARK} moved {list(DISPLACEMENT)} mm, its part's 8-dim sub-latent; random-weight part "
-                "VAEs on the template decimated / as is / subdivided",
+        "what": f"one eq. 2.7 edit (facegen.shape.edit.edit) per solver: mirrored handle pair at {LANDMARK} moved "
+                f"{list(DISPLACEMENT)} mm, the mouth's sub-latent free; random-weight part VAEs ({args.fc} FC, "
+                f"sub-latents {args.part_dims}) on the template decimated / as is / subdivided",
         **machine_info(args.threads, load_before, load_after, args.note),
         "repeats": args.repeats,
-        "sizes": rows,
-        "scaling": scaling(rows),
+        "fc": args.fc,
+        "part_dims": list(part_dims) if part_dims else None,
+        "solvers": {s: {"sizes": rows, "scaling": scaling(rows)} for s, rows in rows_by_solver.items()},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(report, indent=2) + "\n")
     tmp.replace(args.out)
 
-    print(f"\n{'size':<11}{'verts':>8}{'median ms':>11}{'min ms':>9}{'ms/1k v':>9}{'residual':>10}")
-    for r in rows:
-        print(f"{r['name']:<11}{r['n_verts']:>8}{r['median_ms']:>11.1f}{r['min_ms']:>9.1f}"
-              f"{r['ms_per_1k_verts']:>9.2f}{r['edit']['residual_mm']:>10.3f}")
-    s = report["scaling"]
-    if s:
-        print(f"fit: ms = {s['fit_ms']['a_ms']} + {s['fit_ms']['b_ms_per_1k_verts']} * n_verts / 1000; "
-              f"log-log exponent {s['loglog_exponent']}")
-        for p in s["pairs"]:
-            print(f"  {p['from']} -> {p['to']}: vertices x{p['vertex_ratio']}, latency x{p['latency_ratio']}"
-                  f" ({'at most linear' if p['at_most_linear'] else 'super-linear'})")
+    for solver, part in report["solvers"].items():
+        print(f"\n{solver}\n{'size':<11}{'verts':>8}{'median ms':>11}{'min ms':>9}{'ms/1k v':>9}{'residual':>10}")
+        for r in part["sizes"]:
+            print(f"{r['name']:<11}{r['n_verts']:>8}{r['median_ms']:>11.1f}{r['min_ms']:>9.1f}"
+                  f"{r['ms_per_1k_verts']:>9.2f}{r['edit']['residual_mm']:>10.3f}")
+        s = part["scaling"]
+        if s:
+            print(f"fit: ms = {s['fit_ms']['a_ms']} + {s['fit_ms']['b_ms_per_1k_verts']} * n_verts / 1000; "
+                  f"log-log exponent {s['loglog_exponent']}")
+            for p in s["pairs"]:
+                print(f"  {p['from']} -> {p['to']}: vertices x{p['vertex_ratio']}, latency x{p['latency_ratio']}"
+                      f" ({'at most linear' if p['at_most_linear'] else 'super-linear'})")
     print(f"written {args.out}")
 
 

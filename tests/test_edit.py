@@ -102,3 +102,25 @@ def test_a_mirrored_handle_on_the_mid_plane_is_refused(template):
             resolve_handles(template, [Handle(vertex, displacement=(0, 0, 1.0), symmetric=True)], template.verts)
     idx, _ = resolve_handles(template, [Handle("nose_tip", displacement=(0, 0, 1.0))], template.verts)
     assert idx.tolist() == [tip]
+
+
+@pytest.mark.parametrize("solver", ["local", "adam"])
+def test_chained_edits_keep_earlier_handles_in_place(tiny_model, solver):
+    """Each edit of a chain starts from the previous result, and the vertices the earlier edits
+    dragged are pinned where those edits left them (keep_handles, the default)."""
+    model, template = tiny_model
+    z = np.zeros(model.config.latent_size, np.float32)
+    top = np.nonzero(template.part_ids == template.parts.index("top"))[0]
+    v = _top_vertex(template)
+    w = int(top[np.argmin(np.linalg.norm(template.verts[top] - template.verts[v] - [0, -20.0, 0], axis=1))])
+    edits = [[Handle(v, displacement=(0, 0, 3.0))], [Handle(w, displacement=(0, 0, -3.0))]]
+    options = EditOptions(solver=solver)
+    kept = edit_sequence(model, template, z, edits, options)
+    loose = edit_sequence(model, template, z, edits, options, keep_handles=False)
+    assert kept[1].pinned.tolist() == [v] and loose[1].pinned.size == 0
+    # the second edit starts from the first one's face, and its own handle still gets there
+    np.testing.assert_allclose(kept[1].targets[0], kept[0].verts[w] + [0, 0, -3.0], atol=1e-4)
+    np.testing.assert_allclose(kept[1].verts[v], kept[0].verts[v], atol=0.25)
+    drift_loose = np.linalg.norm(loose[1].verts[v] - loose[0].verts[v])
+    assert kept[1].pin_drift < 0.5 * drift_loose
+    assert kept[1].residual < 1.5

@@ -143,6 +143,18 @@ def test_solve_defaults_and_only_free_dims_change(tiny):
     assert set(timing) == {"forward_s", "backward_s", "step_s"}
 
 
+def test_solve_with_the_local_solver(tiny):
+    model, template, editor = tiny
+    z0 = _latent(model, 5)
+    free = _free(model, template, "bottom")
+    hv = np.nonzero(template.part_ids == template.parts.index("bottom"))[0][:1]
+    face0 = editor.decoder.decode(torch.as_tensor(z0)).numpy()
+    z, losses, timing = editor.solve(z0, free, hv, face0[hv] + [0.0, 0.0, 2.0], solver="local")
+    assert losses[-1] < losses[0] and losses == sorted(losses, reverse=True)
+    assert np.array_equal(z[~free], z0[~free]) and np.any(z[free] != z0[free])
+    assert {"forward_s", "jacobian_s", "backward_s", "step_s"} <= set(timing)
+
+
 def test_lm_solver_reaches_at_least_adams_loss(tiny):
     model, template, editor = tiny
     z = _latent(model, 6) * 0.5
@@ -178,3 +190,142 @@ def test_bad_inputs(tiny):
         editor.solve(z0, np.zeros_like(free), np.array([0]), np.zeros((1, 3)))
     with pytest.raises(BadInputError):
         editor.solve(z0, free, np.array([0, 1]), np.zeros((1, 3)))
+
+
+# ---- the `local` solver: the decoder restricted to the free sub-latent's support -------------
+
+@pytest.fixture(scope="module")
+def block_grid():
+    """A random-weight block-FC part VAE on a 20 x 20 grid with three stacked parts and K = 3,
+    so every support (coarse block, each convolution's rings, each up-sampling) is partial."""
+    from synthetic import grid_mesh
+
+    from facegen.shape.partvae import ShapeModelConfig, build_model
+    from facegen.template import _assemble
+    from facegen.template.parts import Parts
+
+    verts, polys, uvs = grid_mesh(20)
+    verts = verts.copy()
+    verts[:, 1] *= 1.5
+    ids = np.digitize(verts[:, 1], np.quantile(verts[:, 1], [1 / 3, 2 / 3]))
+    template = _assemble("grid", verts, polys, uvs, polys.copy(),
+                         Parts(("bottom", "middle", "top"), (False,) * 3, ids), {})
+    config = ShapeModelConfig(part_names=template.parts.names, part_dims=(3, 2, 4), decoder_fc="block", K=3,
+                              fc_band_mm=5.0)
+    torch.manual_seed(0)
+    model = build_model(config, template, template.verts, 5.0).eval()
+    return model, template, FastEditor(model)
+
+
+def _loss(result, face0, w_reg=3.0):
+    """Eq. 2.7 exactly (the handles' mean distance + w_reg * mean |change| elsewhere), mm."""
+    others = np.ones(len(face0), bool)
+    others[result.vertices] = False
+    return (np.linalg.norm(result.verts[result.vertices] - result.targets, axis=1).mean()
+            + w_reg * np.abs(result.verts[others] - face0[others]).mean())
+
+
+def test_supports_are_partial_and_the_restricted_decoder_is_exact(block_grid):
+    from facegen.shape.localedit import restricted_pass, restricted_vjp
+
+    model, template, editor = block_grid
+    free = _free(model, template, "bottom")
+    plan = editor.plan(free)
+    assert not plan.full and len(plan.support) < model.n_verts
+    assert plan.sizes["coarse_fc"] < editor.decoder.coarse[0]
+    z0 = torch.as_tensor(_latent(model, 7))
+    base = editor.base(z0.numpy())
+    with torch.no_grad():
+        torch.testing.assert_close(base.face, model.decode(z0[None])[0], atol=1e-5, rtol=1e-5)
+        dz = torch.linspace(-1.0, 1.5, int(free.sum()))
+        z = z0.clone()
+        z[torch.as_tensor(free)] += dz
+        ref = model.decode(z[None])[0]
+        out = restricted_pass(editor.decoder, plan, base, torch.mv(plan.w, dz), plan.tangents)
+    face = base.face.clone()
+    face[plan.support] += out[:, 0] * editor.decoder.std
+    torch.testing.assert_close(face, ref, atol=1e-5, rtol=1e-5)  # float round-off
+    outside = np.setdiff1d(np.arange(model.n_verts), plan.support.numpy())
+    assert len(outside) and float((ref - base.face)[outside].abs().max()) < 1e-4  # the support is right (float32 ulp at ~200 mm: 1.5e-5)
+    assert float((ref - base.face)[plan.support].abs().max()) > 1e-2
+
+    def f(p):
+        full = z.clone()
+        full[torch.as_tensor(free)] = p
+        return model.decoder(full[None])[0][plan.support]
+
+    jac = torch.autograd.functional.jacobian(f, z[torch.as_tensor(free)])  # (S, 3, n)
+    torch.testing.assert_close(out[:, 1:], jac.permute(0, 2, 1), atol=1e-5, rtol=1e-4)
+    # the reverse pass (the adjoint update's exact gradient) is the transpose of the Jacobian
+    keep: list = []
+    with torch.no_grad():
+        restricted_pass(editor.decoder, plan, base, torch.mv(plan.w, dz), None, keep=keep)
+        g = torch.randn(len(plan.support), 3, generator=torch.Generator().manual_seed(0))
+        vjp = restricted_vjp(editor.decoder, plan, base, torch.mv(plan.w, dz), keep, g)
+    torch.testing.assert_close(vjp, torch.einsum("scn,sc->n", jac, g), atol=1e-4, rtol=1e-4)
+
+
+def test_a_dense_fc_falls_back_to_the_whole_mesh(tiny):
+    model, template, editor = tiny
+    plan = editor.plan(_free(model, template))
+    assert plan.full and len(plan.support) == model.n_verts
+
+
+@pytest.mark.parametrize("which", ["tiny", "block_grid"])
+def test_local_solver_reaches_adams_loss_and_moves_only_its_sub_latent(which, request):
+    model, template, editor = request.getfixturevalue(which)
+    part = "top"
+    for seed, d in [(8, (0.0, 1.0, 2.0)), (9, (1.5, -1.0, 3.0))]:
+        z = _latent(model, seed) * 0.5
+        v = _top_vertex(template)
+        handles = [Handle(v, displacement=d, symmetric=True)]
+        # w_reg 1: with 3 the random grid model's z0 is already a minimum for these handles
+        options = EditOptions(w_reg=1.0)
+        adam = editor.edit(template, z, handles, replace(options, solver="adam"))
+        editor.clear_bases()
+        local = editor.edit(template, z, handles, replace(options, solver="local"))
+        face0 = editor.decoder.decode(torch.as_tensor(z)).numpy()
+        assert _loss(local, face0, 1.0) <= _loss(adam, face0, 1.0) * 1.02
+        # the tiny model cannot reach these targets (residual ~0.8 of ~2.2 mm): the loss trades
+        # a little of the residual for the regularizer
+        assert local.residual <= adam.residual * 1.2 + 1e-3
+        assert local.losses == sorted(local.losses, reverse=True)
+        assert local.losses[-1] == pytest.approx(_loss(local, face0, 1.0), rel=1e-4, abs=1e-5)
+        sl = model.config.part_slices()[template.parts.index(part)]
+        changed = np.nonzero(local.z != z)[0]
+        assert changed.size and changed.min() >= sl.start and changed.max() < sl.stop
+        # the returned face is the decoder's at the returned z
+        with torch.no_grad():
+            np.testing.assert_allclose(local.verts, model.decode(torch.as_tensor(local.z)[None])[0].numpy(), atol=1e-4)
+
+
+def test_local_solver_is_the_same_from_a_cached_base_and_jacobian(block_grid):
+    model, template, editor = block_grid
+    z = _latent(model, 10) * 0.5
+    handles = [Handle(_top_vertex(template), displacement=(0.5, 1.0, 2.0), symmetric=True)]
+    editor.clear_bases()
+    cold = editor.edit(template, z, handles, EditOptions(solver="local"))
+    warm = editor.edit(template, z, handles, EditOptions(solver="local"))  # base and Jacobian cached
+    np.testing.assert_array_equal(cold.z, warm.z)
+    np.testing.assert_array_equal(cold.verts, warm.verts)
+
+
+def test_pins_hold_vertices_in_every_solver(block_grid):
+    model, template, editor = block_grid
+    z = _latent(model, 11) * 0.5
+    top = np.nonzero(template.part_ids == template.parts.index("top"))[0]
+    v = _top_vertex(template)
+    pin = int(top[np.argmin(np.abs(template.verts[top] - template.verts[v] + [0, 25.0, 0]).sum(1))])
+    handles = [Handle(v, displacement=(0.0, 2.0, 3.0))]
+    free_run = editor.edit(template, z, handles, EditOptions(solver="local"))
+    pinned = editor.edit(template, z, handles, EditOptions(solver="local"), pins=[pin])
+    assert pinned.pinned.tolist() == [pin] and free_run.pinned.size == 0
+    drift_free = np.linalg.norm(free_run.verts[pin] - editor.base(z).face.numpy()[pin])
+    assert pinned.pin_drift < 0.5 * drift_free
+    adam = edit(model, template, z, handles, EditOptions(solver="adam"), pins=[pin])
+    ref = edit(model, template, z, handles, EditOptions(solver="reference"), pins=[pin])
+    # the same weighted loss in both (over the first steps: the L1 signs then amplify round-off)
+    np.testing.assert_allclose(adam.losses[:10], ref.losses[:10], rtol=1e-4, atol=1e-5)
+    assert pinned.losses[-1] <= adam.losses[-1] * 1.02
+    with pytest.raises(BadInputError, match="pins"):
+        edit(model, template, z, handles, EditOptions(solver="local"), pins=[10 ** 6])

@@ -9,8 +9,13 @@ optimized, with Adam, on
 where F(z) is the face before the edit. Options give the thesis's ablations: global
 optimization (every sub-latent) and no regularization.
 
-The default solver runs on the frozen fast decoder of facegen.shape.fastedit; ``solver="reference"``
-is the straightforward autograd loop it reproduces.
+The fast solvers run on the frozen decoder of facegen.shape.fastedit (``local``: restricted to
+what the free sub-latent can change, facegen.shape.localedit); ``solver="reference"`` is the
+straightforward autograd loop that ``adam`` reproduces.
+
+Pins (``edit(..., pins=...)``; ``edit_sequence`` pins each earlier edit's handles) are vertices
+held where they are: extra handles whose targets are their current positions, with their own
+mean in the handle term, which do not free any sub-latent.
 """
 
 from __future__ import annotations
@@ -22,7 +27,16 @@ import numpy as np
 import torch
 
 from .fastedit import FastEditor
-from .problem import EditOptions, EditResult, Handle, edit_result, edited_parts, free_mask, resolve_handles
+from .problem import (
+    EditOptions,
+    EditResult,
+    Handle,
+    edit_result,
+    edited_parts,
+    free_mask,
+    handle_weights,
+    resolve_handles,
+)
 
 if TYPE_CHECKING:
     from ..template import Template
@@ -37,14 +51,16 @@ def fast_editor(model):
     return editor
 
 
-def edit(model, template: Template, z: np.ndarray, handles: list[Handle], options: EditOptions = EditOptions()) -> EditResult:
+def edit(model, template: Template, z: np.ndarray, handles: list[Handle], options: EditOptions = EditOptions(),
+         pins=None) -> EditResult:
     """Apply one edit to the face with latent ``z`` (Z,). See the module docstring.
 
-    solver "adam" (default) and "lm" run on the frozen fast decoder (facegen.shape.fastedit);
-    "reference" is the straightforward autograd loop below, which "adam" reproduces.
+    solver "adam" (default), "lm" and "local" run on the frozen fast decoder
+    (facegen.shape.fastedit); "reference" is the straightforward autograd loop below, which
+    "adam" reproduces. pins: vertex indices held in place (see the module docstring).
     """
     if options.solver != "reference":
-        return fast_editor(model).edit(template, z, handles, options)
+        return fast_editor(model).edit(template, z, handles, options, pins=pins)
     start = time.perf_counter()
     z0 = torch.as_tensor(np.asarray(z, dtype=np.float32)).reshape(1, -1)
     with torch.no_grad():
@@ -52,11 +68,13 @@ def edit(model, template: Template, z: np.ndarray, handles: list[Handle], option
     vertices, targets = resolve_handles(template, handles, face0.numpy().astype(np.float64))
     parts = edited_parts(template, vertices)
     free_t = torch.as_tensor(free_mask(model, template, parts, options.scope))
+    handle_idx, handle_targets, weights = handle_weights(vertices, targets, pins, face0.numpy())
     param = z0[:, free_t].clone().requires_grad_(True)
     fixed = z0.clone()
     opt = torch.optim.Adam([param], lr=options.lr)
-    hv = torch.as_tensor(vertices)
-    tgt = torch.as_tensor(targets, dtype=torch.float32)
+    hv = torch.as_tensor(handle_idx)
+    tgt = torch.as_tensor(handle_targets, dtype=torch.float32)
+    hw = None if weights is None else torch.as_tensor(weights, dtype=torch.float32)
     others = torch.ones(model.n_verts, dtype=torch.bool)
     others[hv] = False
     losses = []
@@ -68,7 +86,8 @@ def edit(model, template: Template, z: np.ndarray, handles: list[Handle], option
 
     for _ in range(options.iterations):
         face = model.decode(assemble(param))[0]
-        loss = (face[hv] - tgt).norm(dim=1).mean()
+        dist = (face[hv] - tgt).norm(dim=1)
+        loss = dist.mean() if hw is None else (dist * hw).sum()
         if options.regularize:
             loss = loss + options.w_reg * (face[others] - face0[others]).abs().mean()
         opt.zero_grad(set_to_none=True)
@@ -79,15 +98,23 @@ def edit(model, template: Template, z: np.ndarray, handles: list[Handle], option
         z_new = assemble(param.detach())
         face = model.decode(z_new)[0].numpy()
     return edit_result(template, z_new[0].numpy(), face0.numpy(), face, parts, vertices, targets,
-                       options.iterations, time.perf_counter() - start, losses)
+                       options.iterations, time.perf_counter() - start, losses, pins=handle_idx[len(vertices):])
 
 
 def edit_sequence(model, template: Template, z: np.ndarray, edits: list[list[Handle]],
-                  options: EditOptions = EditOptions()) -> list[EditResult]:
-    """Apply edits in turn, each starting from the previous result (section 2.7)."""
-    results = []
+                  options: EditOptions = EditOptions(), keep_handles: bool = True) -> list[EditResult]:
+    """Apply edits in turn, each starting from the previous result (section 2.7).
+
+    keep_handles: pin the vertices dragged by the earlier edits where they are, so a later edit
+    (of a neighbouring part, or the same one) does not undo them; False: each edit alone.
+    With the ``local`` solver each edit after the first starts from the previous result's
+    activations (no full decoder pass), so a chained edit costs what a single one does.
+    """
+    results: list[EditResult] = []
+    earlier: list[int] = []
     for handles in edits:
-        result = edit(model, template, z, handles, options)
+        result = edit(model, template, z, handles, options, pins=earlier if keep_handles and earlier else None)
         results.append(result)
+        earlier = sorted(set(earlier) | set(int(v) for v in result.vertices))
         z = result.z
     return results

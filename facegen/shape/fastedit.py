@@ -23,7 +23,10 @@ smoothed eq. 2.7 (Charbonnier ``sqrt(r^2 + eps^2)`` for both the handle distance
 term), using the exact Jacobian of the free dimensions from one batched forward of
 ``1 + n_free`` (primal and forward-mode tangents); each linearized sub-problem is solved by
 iteratively reweighted least squares in the n_free-dimensional space. Its losses are reported
-on the exact (unsmoothed) eq. 2.7 so the two solvers can be compared.
+on the exact (unsmoothed) eq. 2.7 so the two solvers can be compared. ``solver="local"`` is
+the same method on the decoder restricted to the free sub-latent's support, with the Jacobian
+computed once per face and mask and then updated (facegen.shape.localedit); the editor keeps
+the latest faces' full activations for it.
 
 All sparse matrices are the model's own CSR buffers (int32 indices); nothing here modifies the
 model.
@@ -40,12 +43,13 @@ import torch
 from torch.nn import functional as F
 
 from ..core.errors import BadInputError
-from .problem import EditOptions, EditResult, edit_result, edited_parts, free_mask, resolve_handles
+from .localedit import Base, LocalPlan, LocalProblem, solve_local
+from .problem import EditOptions, EditResult, edit_result, edited_parts, free_mask, handle_weights, resolve_handles
 
 if TYPE_CHECKING:
     from ..template import Template
 
-SOLVERS = ("adam", "lm")
+SOLVERS = ("adam", "lm", "local")
 
 
 def _as_mask(free, size: int) -> np.ndarray:
@@ -172,11 +176,13 @@ class FrozenDecoder:
         return torch.addmv(self.fc_bias, self.fc_weight, z)
 
     # ---- the B = 1 pass ------------------------------------------------------------------
-    def forward(self, h0: torch.Tensor, w_t: torch.Tensor, dz: torch.Tensor) -> torch.Tensor:
+    def forward(self, h0: torch.Tensor, w_t: torch.Tensor, dz: torch.Tensor, keep: list | None = None) -> torch.Tensor:
         """Output (V, 3) normalized for the FC pre-activation h0 + w_t.T @ dz (w_t (n, .): the
         free columns' rows, a row-vector product that streams them, 2x faster than addmv).
 
-        The result is a buffer; ``backward`` uses what this pass left in the buffers.
+        The result is a buffer; ``backward`` uses what this pass left in the buffers. keep: a
+        list that receives, per layer, copies of the convolution's output before and after
+        its ELU (None after the last), for facegen.shape.localedit.Base.
         """
         ws = self.primal_buffers()
         e = torch.addmm(h0.unsqueeze(0), dz.unsqueeze(0), w_t, out=ws.a0.unsqueeze(0)).view(-1)
@@ -205,9 +211,13 @@ class FrozenDecoder:
                 torch.addmm(c[0], layer.lap, c[1], out=y)
             if layer.bias is not None:
                 y.add_(layer.bias)
+            if keep is not None:
+                keep.append(y.clone())
             if i < last:
                 F.elu_(y)
                 e = y
+            if keep is not None:
+                keep.append(y.clone() if i < last else None)
         return y
 
     def grad_output_buffer(self) -> torch.Tensor:
@@ -289,10 +299,11 @@ class FrozenDecoder:
 
 class _Problem:
     """Per-edit constants of eq. 2.7 on the normalized output y (V, 3):
-    F = y * std + mean_face (mm), r = F - face0, loss = mean_h ||F_h - t_h|| + sum reg_w * |r|
-    (reg_w = w_reg / (3 * n_other) off the handles, 0 on them, all 0 without regularization)."""
+    F = y * std + mean_face (mm), r = F - face0, loss = sum_h hw_h ||F_h - t_h|| + sum reg_w * |r|
+    (hw: 1 / H, eq. 2.7's mean, unless given; reg_w = w_reg / (3 * n_other) off the handles, 0 on
+    them, all 0 without regularization)."""
 
-    def __init__(self, dec: FrozenDecoder, handle_idx, targets, face0, w_reg, regularize):
+    def __init__(self, dec: FrozenDecoder, handle_idx, targets, face0, w_reg, regularize, weights=None):
         self.std = dec.std
         self.mean_face = dec.mean_face
         self.face0 = face0 = torch.as_tensor(np.asarray(face0), dtype=torch.float32)
@@ -300,8 +311,16 @@ class _Problem:
         tgt = torch.as_tensor(np.asarray(targets), dtype=torch.float32).reshape(-1, 3)
         if len(tgt) != len(self.hv) or len(self.hv) == 0:
             raise BadInputError("expected one (x, y, z) target per handle vertex", key="targets")
+        self.tgt = tgt
         self.hoff = face0[self.hv] - tgt  # F_h - t_h = r_h + hoff
         self.n_h = len(self.hv)
+        self.weighted = weights is not None
+        if weights is None:
+            self.hw = torch.full((self.n_h,), 1.0 / self.n_h)
+        else:
+            self.hw = torch.as_tensor(np.asarray(weights), dtype=torch.float32).reshape(-1)
+            if self.hw.shape != (self.n_h,):
+                raise BadInputError("expected one weight per handle vertex", key="weights")
         n_other = dec.n_verts - self.n_h
         self.regularize = bool(regularize) and n_other > 0
         self.reg_w = torch.full((dec.n_verts, 3), float(w_reg) / (3 * n_other) if self.regularize else 0.0)
@@ -320,9 +339,15 @@ class _Problem:
             loss = None
         dh = r[self.hv].add_(self.hoff)
         dist = dh.norm(dim=1)
-        loss = dist.mean() if loss is None else loss + dist.mean()
-        # d||d||/dd = d / ||d|| (0 at d = 0, like autograd's norm)
-        g[self.hv] = dh / (dist * self.n_h).clamp_min_(1e-30).unsqueeze(1)
+        # d||d||/dd = d / ||d|| (0 at d = 0, like autograd's norm); the mean as the reference
+        # rounds it unless there are weights (pins)
+        if self.weighted:
+            term = torch.dot(dist, self.hw)
+            g[self.hv] = dh * (self.hw / dist.clamp_min(1e-30)).unsqueeze(1)
+        else:
+            term = dist.mean()
+            g[self.hv] = dh / (dist * self.n_h).clamp_min_(1e-30).unsqueeze(1)
+        loss = term if loss is None else loss + term
         torch.mul(g, self.std, out=grad_out)
         return loss
 
@@ -336,7 +361,7 @@ class _Problem:
     def value(self, y: torch.Tensor) -> float:
         """The exact loss at y (V, 3)."""
         r = self.residual(y)
-        loss = (r[self.hv] + self.hoff).norm(dim=1).mean()
+        loss = torch.dot((r[self.hv] + self.hoff).norm(dim=1), self.hw)
         if self.regularize:
             loss = loss + torch.dot(r.abs().view(-1), self.reg_w.view(-1))
         return float(loss)
@@ -347,12 +372,21 @@ class FastEditor:
 
     Build once per model (its weights must not change afterwards); ``solve`` takes any free
     mask (a part's sub-latent, several, or all of z for the global ablation). Not thread-safe.
+
+    The ``local`` solver keeps the full activations of the latest faces (``Base``, at most
+    ``BASES``): a face edited again (a drag that goes on, or the next edit of a chain, whose
+    base is the previous result: its activations come from the restricted deltas) needs no
+    full forward pass.
     """
+
+    BASES = 4
 
     def __init__(self, model):
         self.model = model
         self.decoder = FrozenDecoder(model)
         self._free_cache: dict[bytes, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+        self._plans: dict[bytes, LocalPlan] = {}
+        self._bases: dict[bytes, Base] = {}
         self.last_timing: dict = {}  # the latest solve's timing (``edit`` does not return it)
 
     def _free_maps(self, free: np.ndarray):
@@ -367,25 +401,55 @@ class FastEditor:
             self._free_cache[key] = (w, w_t, tan)
         return self._free_cache[key]
 
+    def plan(self, free: np.ndarray) -> LocalPlan:
+        """The supports and restricted operators of a free mask (facegen.shape.localedit), cached."""
+        free = _as_mask(free, self.decoder.latent_size)
+        key = free.tobytes()
+        if key not in self._plans:
+            self._plans[key] = LocalPlan(self.decoder, free)
+        return self._plans[key]
+
+    def base(self, z: np.ndarray | torch.Tensor) -> Base:
+        """The full activations at latent z (Z,): from the cache, or one full forward pass."""
+        z_t = torch.as_tensor(np.asarray(z, dtype=np.float32)).reshape(-1)
+        key = z_t.numpy().tobytes()
+        base = self._bases.pop(key, None)
+        if base is None:
+            with torch.no_grad():
+                base = Base(self.decoder, z_t)
+        self._remember(key, base)
+        return base
+
+    def _remember(self, key: bytes, base: Base) -> None:
+        self._bases[key] = base  # the newest last; the oldest goes first
+        while len(self._bases) > self.BASES:
+            del self._bases[next(iter(self._bases))]
+
+    def clear_bases(self) -> None:
+        """Forget the cached activations (the next edit of any face runs a full forward)."""
+        self._bases.clear()
+
     def solve(self, z0: np.ndarray, free: np.ndarray, handle_idx: np.ndarray, targets: np.ndarray,
               face0: np.ndarray | None = None, w_reg: float = 3.0, regularize: bool = True, iterations: int = 50,
-              lr: float = 0.1, solver: str = "adam", lm_iterations: int = 6, eps: float = 0.05
-              ) -> tuple[np.ndarray, list[float], dict]:
+              lr: float = 0.1, solver: str = "adam", lm_iterations: int = 6, eps: float = 0.05,
+              weights: np.ndarray | None = None) -> tuple[np.ndarray, list[float], dict]:
         """Minimize eq. 2.7 over the free dimensions of z, starting at z0.
 
         z0 (Z,); free (Z,) bool; handle_idx (H,) vertex indices; targets (H, 3) mm; face0 (V, 3)
         mm, the face before the edit (the regularizer's reference); None: decoded from z0 here,
         which makes the regularizer exactly 0 at z0 as in the reference (a face0 from
         ``model.decode`` differs by float round-off, whose signs the L1 gradient then sees in
-        the first step). ``solver="adam"``: the
-        thesis's ``iterations`` Adam steps at ``lr`` (torch.optim.Adam's defaults otherwise),
-        as ``facegen.shape.edit.edit``. ``solver="lm"``: at most ``lm_iterations`` Levenberg-Marquardt
-        steps on eq. 2.7 smoothed with ``eps`` mm (see the module docstring).
+        the first step). weights (H,): each handle's weight in the handle term (None: 1 / H,
+        eq. 2.7's mean). ``solver="adam"``: the thesis's ``iterations`` Adam steps at ``lr``
+        (torch.optim.Adam's defaults otherwise), as ``facegen.shape.edit.edit``. ``solver="lm"``:
+        at most ``lm_iterations`` Levenberg-Marquardt steps on eq. 2.7 smoothed with ``eps`` mm
+        (see the module docstring); ``solver="local"``: the same on the decoder restricted to
+        the free dims' support (facegen.shape.localedit), at most ``lm_iterations`` steps.
 
         Returns (z (Z,) float32, losses, timing {forward_s, backward_s, step_s}). losses: the
         exact eq. 2.7 loss at every iterate, before its step: ``iterations`` values for "adam"
-        (as the reference), one more than the steps taken for "lm" (the last at the returned
-        z). The Jacobian passes of "lm" count as forward, its sub-problem solves as step.
+        (as the reference), one more than the steps taken for "lm" / "local" (the last at the
+        returned z). The Jacobian passes count as forward, the sub-problem solves as step.
         """
         if solver not in SOLVERS:
             raise BadInputError(f"'{solver}', expected one of {', '.join(SOLVERS)}", key="solver")
@@ -395,9 +459,14 @@ class FastEditor:
         if z0_t.shape[0] != dec.latent_size:
             raise BadInputError(f"expected a latent of size {dec.latent_size}", key="z")
         with torch.no_grad():
+            if solver == "local":
+                z, losses, timing, _ = self._solve_local(z0_t, free, handle_idx, targets, face0, w_reg, regularize,
+                                                         int(lm_iterations), float(eps), weights)
+                self.last_timing = timing
+                return z.numpy(), losses, timing
             if face0 is None:
                 face0 = dec.decode(z0_t)
-            problem = _Problem(dec, handle_idx, targets, face0, w_reg, regularize)
+            problem = _Problem(dec, handle_idx, targets, face0, w_reg, regularize, weights)
             if solver == "adam":
                 p, losses, timing = self._adam(z0_t, free, problem, int(iterations), float(lr))
             else:
@@ -406,6 +475,32 @@ class FastEditor:
         z[torch.as_tensor(free)] = p
         self.last_timing = timing
         return z.numpy(), losses, timing
+
+    def _solve_local(self, z0, free, handle_idx, targets, face0, w_reg, regularize, iterations, eps, weights,
+                     **local_args):
+        """The ``local`` solver: (z (Z,), losses, timing, the face at z (V, 3) mm); the base at
+        the result joins the cache, so the next edit of the result starts without a full pass."""
+        dec = self.decoder
+        t0 = time.perf_counter()
+        plan = self.plan(free)
+        base = self.base(z0)
+        t_base = time.perf_counter() - t0
+        face0_t = base.face if face0 is None else torch.as_tensor(np.asarray(face0), dtype=torch.float32)
+        problem = _Problem(dec, handle_idx, targets, face0_t, w_reg, regularize, weights)
+        local = LocalProblem(dec, plan, base.face, face0_t, problem.hv, problem.tgt, problem.hw,
+                             problem.reg_w, problem.regularize)
+        key = free.tobytes()
+        dp, losses, timing, da, dy, deltas, jac0 = solve_local(dec, plan, base, local, iterations, eps,
+                                                              jac0=base.jacobians.get(key), **local_args)
+        base.jacobians[key] = jac0  # at z0 whatever the handles: a drag that goes on reuses it
+        free_t = torch.as_tensor(free)
+        z = z0.clone()
+        z[free_t] += dp
+        face = base.face.clone()
+        face[plan.support] += dy * dec.std
+        self._remember(z.numpy().tobytes(), base.moved(plan, da, deltas, dp, free_t, face))
+        timing = {**timing, "base_s": t_base}
+        return z, losses, timing, face
 
     def _adam(self, z0, free, problem, iterations, lr, betas=(0.9, 0.999), adam_eps=1e-8):
         dec = self.decoder
@@ -469,7 +564,7 @@ class FastEditor:
             return res, jac_t
 
         def exact(res):
-            val = res[rows_h].view(n_h, 3).norm(dim=1).mean()
+            val = torch.dot(res[rows_h].view(n_h, 3).norm(dim=1), problem.hw)
             if problem.regularize:
                 val = val + torch.dot(res.abs(), reg)
             return float(val)
@@ -485,7 +580,7 @@ class FastEditor:
                 else:
                     c = torch.zeros_like(rd)
                 hn = torch.sqrt(rd[rows_h].view(n_h, 3).pow(2).sum(1) + eps * eps)
-                c[rows_h] = (1.0 / (n_h * hn)).repeat_interleave(3)
+                c[rows_h] = (problem.hw / hn).repeat_interleave(3)
                 torch.mul(jac_t, c, out=wj)
                 a = (wj @ jac_t.t()).double()
                 b = (wj @ res).double()
@@ -522,25 +617,40 @@ class FastEditor:
         return p, losses, {"forward_s": t_fwd, "backward_s": 0.0, "step_s": t_step}
 
     # ---- the whole edit, like facegen.shape.edit.edit ------------------------------------------
-    def edit(self, template: Template, z: np.ndarray, handles, options: EditOptions = EditOptions(), **solver_args) -> EditResult:
-        """``facegen.shape.edit.edit`` with the fast solver (options.solver "adam" or "lm")."""
+    def edit(self, template: Template, z: np.ndarray, handles, options: EditOptions = EditOptions(),
+             pins=None, **solver_args) -> EditResult:
+        """``facegen.shape.edit.edit`` with the fast solvers (options.solver "adam", "lm" or
+        "local"). pins: vertices held where they are (``facegen.shape.edit.edit``)."""
         start = time.perf_counter()
         z0 = np.asarray(z, dtype=np.float32).reshape(-1)
+        solver = options.solver if options.solver in SOLVERS else "adam"
+        t_base = time.perf_counter()
         with torch.no_grad():
-            face0_t = self.decoder.decode(torch.as_tensor(z0))
+            face0_t = self.base(z0).face if solver == "local" else self.decoder.decode(torch.as_tensor(z0))
+        t_base = time.perf_counter() - t_base
         face0 = face0_t.numpy()
         vertices, targets = resolve_handles(template, handles, face0.astype(np.float64))
         parts = edited_parts(template, vertices)
         free = free_mask(self.model, template, parts, options.scope)
-        solver = options.solver if options.solver in SOLVERS else "adam"
+        all_idx, all_targets, weights = handle_weights(vertices, targets, pins, face0)
+        face = None
         if options.iterations == 0:
             z_new, losses = z0.copy(), []
+        elif solver == "local":
+            with torch.no_grad():
+                z_t, losses, self.last_timing, face_t = self._solve_local(
+                    torch.as_tensor(z0), _as_mask(free, self.decoder.latent_size), all_idx, all_targets, None,
+                    options.w_reg, options.regularize, int(solver_args.pop("lm_iterations", 10)),
+                    float(solver_args.pop("eps", 0.05)), weights, **solver_args)
+            z_new, face = z_t.numpy(), face_t.numpy()
+            self.last_timing["base_s"] = t_base  # the face's activations: a full pass, or the cache
         else:
-            z_new, losses, _ = self.solve(z0, free, vertices, targets, face0_t, w_reg=options.w_reg,
+            z_new, losses, _ = self.solve(z0, free, all_idx, all_targets, face0_t, w_reg=options.w_reg,
                                           regularize=options.regularize, iterations=options.iterations,
-                                          lr=options.lr, solver=solver, **solver_args)
-        with torch.no_grad():
-            face = self.decoder.decode(torch.as_tensor(z_new)).numpy()
+                                          lr=options.lr, solver=solver, weights=weights, **solver_args)
+        if face is None:
+            with torch.no_grad():
+                face = self.decoder.decode(torch.as_tensor(z_new)).numpy()
         steps = options.iterations if solver == "adam" else max(len(losses) - 1, 0)  # LM: steps taken
         return edit_result(template, z_new, face0, face, parts, vertices, targets, steps,
-                           time.perf_counter() - start, losses)
+                           time.perf_counter() - start, losses, pins=all_idx[len(vertices):])

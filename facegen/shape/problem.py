@@ -5,7 +5,9 @@ absolute target, optionally mirrored. The handles resolve to vertices and target
 before the edit; only the sub-latents of the parts they lie in are free (``scope="part"``), or
 every sub-latent (``scope="global"``, the thesis's ablation); the result reports delta_in,
 delta_out and the handle residual. The solvers are in facegen.shape.fastedit (the frozen fast
-decoder) and facegen.shape.edit (the plain autograd reference).
+decoder; ``local`` in facegen.shape.localedit) and facegen.shape.edit (the plain autograd
+reference). Pins (``handle_weights``) are vertices held in place, with their own mean in the
+handle term.
 """
 
 from __future__ import annotations
@@ -45,14 +47,16 @@ class Handle:
 
 @dataclass(frozen=True)
 class EditOptions:
-    SOLVERS: ClassVar[tuple[str, ...]] = ("adam", "lm", "reference")
+    SOLVERS: ClassVar[tuple[str, ...]] = ("adam", "lm", "local", "reference")
 
     iterations: int = 50
     lr: float = 0.1
     w_reg: float = 3.0
     scope: str = "part"  # "part": only the handles' parts' sub-latents (the method); "global": all of z
     regularize: bool = True
-    solver: str = "adam"  # the thesis's Adam (fast path); "lm": Levenberg-Marquardt; "reference": plain autograd
+    # "adam": the thesis's Adam (fast path); "lm": Levenberg-Marquardt; "local": LM on the decoder
+    # restricted to the free sub-latent's support (facegen.shape.localedit); "reference": plain autograd
+    solver: str = "adam"
 
     def __post_init__(self):
         if self.solver not in self.SOLVERS:
@@ -80,6 +84,8 @@ class EditResult:
     iterations: int
     seconds: float
     losses: list[float] = field(default_factory=list)
+    pinned: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # (P,) vertices held in place
+    pin_drift: float = 0.0  # mean distance (mm) the pinned vertices moved
 
 
 def resolve_handles(template: Template, handles: list[Handle], verts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -109,6 +115,29 @@ def resolve_handles(template: Template, handles: list[Handle], verts: np.ndarray
     return np.asarray(index), np.asarray(target)
 
 
+def handle_weights(vertices: np.ndarray, targets: np.ndarray, pins, face0: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Handles and pins as one set of pulled vertices: (indices, targets (mm), weights or None).
+
+    pins: vertices to hold where they are on ``face0`` (V, 3) (earlier edits' handles in a
+    chain); those that are handles of this edit are dropped. Without pins the weights are None
+    (eq. 2.7's mean over the handles); with them the handles keep that mean (1 / H each) and the
+    pins get their own (1 / P each), so pinning does not weaken the drag.
+    """
+    if pins is None or len(pins) == 0:
+        return vertices, targets, None
+    pins = np.unique(np.asarray(pins, dtype=np.int64).reshape(-1))
+    if pins.min() < 0 or pins.max() >= len(face0):
+        raise BadInputError(f"pinned vertices must be in 0..{len(face0) - 1}", key="pins")
+    pins = pins[~np.isin(pins, vertices)]
+    if len(pins) == 0:
+        return vertices, targets, None
+    idx = np.concatenate([np.asarray(vertices, np.int64), pins])
+    tgt = np.concatenate([np.asarray(targets, np.float64), np.asarray(face0, np.float64)[pins]])
+    w = np.concatenate([np.full(len(vertices), 1.0 / len(vertices)), np.full(len(pins), 1.0 / len(pins))])
+    return idx, tgt, w
+
+
 def edited_parts(template: Template, vertices: np.ndarray) -> tuple[str, ...]:
     """The parts the handle vertices lie in, in latent order."""
     ids = sorted(set(template.part_ids[vertices].tolist()))
@@ -135,10 +164,13 @@ def edit_metrics(template: Template, face0, face, parts, vertices, targets) -> t
     return float(moved[inside].mean()), delta_out, residual
 
 
-def edit_result(template: Template, z_new, face0, face, parts, vertices, targets, iterations, seconds, losses) -> EditResult:
-    """Package an edit with the section 3.3 metrics (mm)."""
+def edit_result(template: Template, z_new, face0, face, parts, vertices, targets, iterations, seconds, losses,
+                pins=None) -> EditResult:
+    """Package an edit with the section 3.3 metrics (mm); pins: the vertices held in place."""
     face = np.asarray(face, np.float64)
     delta_in, delta_out, residual = edit_metrics(template, face0, face, parts, vertices, targets)
+    pinned = np.zeros(0, np.int64) if pins is None else np.asarray(pins, np.int64)
+    drift = float(np.linalg.norm(face[pinned] - np.asarray(face0, np.float64)[pinned], axis=1).mean()) if len(pinned) else 0.0
     return EditResult(
         z=np.asarray(z_new, np.float32).reshape(-1),
         verts=face,
@@ -151,4 +183,6 @@ def edit_result(template: Template, z_new, face0, face, parts, vertices, targets
         iterations=iterations,
         seconds=seconds,
         losses=losses,
+        pinned=pinned,
+        pin_drift=drift,
     )
