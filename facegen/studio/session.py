@@ -76,6 +76,12 @@ class Document:
     index: int
 
 
+# A drag is solved with the interactive solver (facegen/shape/localedit.py): it caches the face's
+# activations and Jacobian across the drags of one face. The saved recipe names it per edit
+# (it differs from the batch default), so `facegen edit` computes the same meshes.
+DRAG_SOLVER = "local"
+
+
 class Session:
     """The face being edited. Thread-safe: the server's request threads share one session and
     the lock serializes every change (an edit runs while the lock is held)."""
@@ -153,7 +159,7 @@ class Session:
         """Apply one edit to the current face (the redo list is dropped, as in any editor)."""
         with self.lock:
             name = name or f"edit {len(self.applied) + 1}"
-            step = EditStep(name, tuple(handles), options or EditOptions())
+            step = EditStep(name, tuple(handles), options or EditOptions(solver=DRAG_SOLVER))
             with item_threads():
                 applied = self._compute(self.z, self.verts, step)
             self.applied.append(applied)
