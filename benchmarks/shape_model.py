@@ -106,6 +106,7 @@ def measure(model_path, data, template, samples: int, wide: str | None = None) -
         "weights_mb": round((Path(model_path) / "weights.safetensors").stat().st_size / 2**20, 1),
         "prior": config.get("prior"),
         "architecture": config["architecture"],
+        "allocation": config.get("allocation"),
     }
 
 
@@ -123,6 +124,27 @@ def latent_words(arch: dict) -> str:
     return f"sub-latents of {each}: a {sum(sizes)}-number latent"
 
 
+def train_flags(result: dict) -> str:
+    """The options of `facegen train shape` that rebuild the model's architecture and recipe."""
+    arch, recipe = result["architecture"], result["training"]["recipe"]
+    flags = []
+    if recipe.get("epochs", 70) != 70:
+        flags.append(f"--epochs {recipe['epochs']}")
+    if "allocation" in result and result["allocation"].get("dims"):
+        flags.append(f"--latent-budget {sum(result['allocation']['dims'].values())}")
+    elif arch.get("part_dims"):
+        flags.append("--part-dims " + ",".join(f"{n}={d}" for n, d in zip(arch["part_names"], arch["part_dims"])))
+    if arch.get("decoder_fc", "dense") != "dense":
+        flags.append(f"--decoder-fc {arch['decoder_fc']}")
+    if arch.get("encoder_head_channels"):
+        flags.append(f"--encoder-head-channels {arch['encoder_head_channels']}")
+    if recipe.get("part_mix"):
+        flags.append(f"--part-mix {recipe['part_mix']:g}")
+    if recipe.get("augment", "none") != "none":
+        flags.append(f"--augment {recipe['augment']}")
+    return "".join(" " + f for f in flags)
+
+
 def _verdict(result: dict, base: dict | None) -> str:
     """The card's verdict, from the numbers alone."""
     r, s, d, f = result["recon"], result["samples"], result["decode"], result["fidelity"]
@@ -135,7 +157,9 @@ def _verdict(result: dict, base: dict | None) -> str:
                rough["reconstructions_ratio"] <= 1.1),
               ("smoothness of samples", f"{rough['samples_ratio']:.2f}x against <= 1.1x", rough["samples_ratio"] <= 1.1),
               ("worst vertex", f"{worst['ratio']:.2f}x PCA-64's against <= 2x", worst["ratio"] <= 2.0),
-              ("decoding", f"{d['faces_per_second']:.0f} faces/s against >= 200", d["faces_per_second"] >= 200),
+              ("decoding", f"{d['faces_per_second']:.0f} faces/s against >= 200"
+               + (" (measured on a shared machine, see the table)" if result.get("decode_note") else ""),
+               d["faces_per_second"] >= 200),
               ("training time", f"{result['training']['minutes']:.1f} min against <= 90", result["training"]["minutes"] <= 90)]
     if "wide" in f:
         checks.append(("faces at 1.5x spread", f"{f['wide']['ratio']:.2f}x PCA-64's error against <= 1.5x",
@@ -212,13 +236,13 @@ with one Chebyshev encoder per part ({latent_words(arch)}) and one decoder.
 
 | measure | value | target |
 |---|---|---|
-| validation reconstruction, mean per-vertex error | **{r['val']['mean_mm']:.3f} mm** (train {r['train']['mean_mm']:.3f} mm) | <= 1.0 mm |
+| validation reconstruction, mean per-vertex error | **{r['val']['mean_mm']:.3f} mm** (train {r['train']['mean_mm']:.3f} mm) | <= 0.90 mm |
 | realism: median distance of a sample to its nearest training face | {s['sample_to_train_median_mm']:.3f} mm vs {s['val_to_train_median_mm']:.3f} mm for validation faces (ratio {s['realism_ratio']:.2f}) | ratio <= 1.5 |
 | diversity: mean pairwise distance, samples vs dataset | {s['sample_pairwise_mean_mm']:.3f} mm vs {s['data_pairwise_mean_mm']:.3f} mm (ratio {s['diversity_ratio']:.2f}) | ratio >= 0.8 |
 | damped modes: std of the kit's identity weights fitted to {f['identity_weight_std']['count']} samples (reconstructions; real faces) | {f['identity_weight_std']['samples']:.2f} ({f['identity_weight_std']['reconstructions']:.2f}; {f['identity_weight_std']['real']:.2f}) | >= 0.9 |
 | smoothness: umbrella-Laplacian magnitude of the displacement from the mean face, reconstructions / samples vs real | {f['roughness_mm']['reconstructions_ratio']:.2f}x / {f['roughness_mm']['samples_ratio']:.2f}x ({f['roughness_mm']['real']:.3f} mm real) | <= 1.1x |
 | largest single-vertex validation error | {f['worst_vertex_mm']['model']:.1f} mm vs PCA-64 {f['worst_vertex_mm']['pca64']:.1f} mm ({f['worst_vertex_mm']['ratio']:.2f}x) | <= 2x |
-{wide_row}| decoding, batches of {d['batch']} | {d['faces_per_second']:.0f} faces/s | >= 200 |
+{wide_row}| decoding, batches of {d['batch']} | {d['faces_per_second']:.0f} faces/s{' (' + result['decode_note'] + ')' if result.get('decode_note') else ''} | >= 200 |
 | training time | {t['minutes']:.1f} min | <= 90 min |
 
 {verdict}
@@ -239,7 +263,7 @@ redrawn from N(0, 1) on 50 validation faces, inside (δ_in) and outside (δ_out)
 ![samples](../../docs/samples.png)
 
 Reproduce: `facegen data ict --count 1000 --seed 0 --out data/ict1000` then
-`facegen train shape --data data/ict1000 --out runs/shape-ict{' --augment rotate' if augment == 'rotate' else ''}` and
+`facegen train shape --data data/ict1000 --out runs/shape-ict{train_flags(result)}` and
 `facegen train export runs/shape-ict models/shape-ict`, and
 `facegen eval recon --model models/shape-ict --data data/ict1000`.
 
@@ -266,17 +290,25 @@ def main() -> None:
     ap.add_argument("--wide", help="dataset of faces at a larger identity spread (facegen data ict --spread 1.5)")
     ap.add_argument("--training-note", default="", help="what the card should say about how the run shared the machine")
     ap.add_argument("--training-threads", type=int, default=2, help="threads the training run used")
+    ap.add_argument("--card-from", help="rebuild the card from this --out JSON instead of measuring")
+    ap.add_argument("--decode-note", default="", help="what the card should say about the decoding measurement")
     args = ap.parse_args()
     torch.set_num_threads(2)
     dataset = load_dataset(args.data)
     template = dataset.template()
+    if args.card_from:
+        saved = json.loads(Path(args.card_from).read_text())
+        result, base = saved["model"], saved["baseline"]
+        result["decode_note"] = args.decode_note or result.get("decode_note", "")
+        Path(args.card).write_text(card(result, base, template, kit.license_text(kit.find_kit())))
+        return
     result = measure(args.model, args.data, template, args.samples, args.wide)
     result["cpu"] = cpu_name()
     result["training_note"] = args.training_note
     result["training_threads"] = args.training_threads
     result["std_mm"] = float(load_shape_model(args.model, template).std)
     sizes = part_sizes(result["architecture"])
-    result["linear_floors"] = linear_floors(args.data, template, dims=sum(sizes), per_part=sizes)
+    result["linear_floors"] = linear_floors(args.data, template, dims=64, per_part=sizes)
     base = measure(args.baseline, args.data, template, args.samples, args.wide) if args.baseline else None
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps({"model": result, "baseline": base}, indent=2) + "\n")

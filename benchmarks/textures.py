@@ -328,7 +328,7 @@ def main() -> None:
     speed = {"gan": gan_speed(G), "upscale": upscale_speed(G, up, template)}
     print(json.dumps(speed))
     train_set, held_set = load_albedo_set(args.data), load_albedo_set(args.heldout)
-    px = G.cfg.height
+    px = G.cfg.out_height
     train = from_srgb8(np.asarray(train_set.stack(px)))
     held = from_srgb8(np.asarray(held_set.stack(px)))
     gen = sample_albedo(G, args.count, 0)

@@ -3,6 +3,8 @@ $FACEGEN_ICT_DIR) and skip, saying why, only where it is absent."""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 
@@ -60,3 +62,16 @@ def pytest_sessionfinish(session, exitstatus):
         print(f"  {p}: {msgs[:3]}")
     if bad:
         session.exitstatus = 1
+
+
+@pytest.fixture(scope="session")
+def validator():
+    """The Khronos glTF validator (facegen.assets.gltf_validator): required in CI, else skipped."""
+    from facegen.assets import gltf_validator
+
+    try:
+        return gltf_validator.ensure_validator()
+    except gltf_validator.ValidatorUnavailable as e:
+        if os.environ.get("CI"):
+            pytest.fail(f"the glTF validator is required in CI: {e}")
+        pytest.skip(f"glTF validator unavailable: {e}")

@@ -115,7 +115,8 @@ def test_three_shards_equal_one_run_byte_for_byte(kit_dir, tex, tmp_path):
         r = run("sample", recipe, "--out", three, "--shard", f"{k}/3", "--resume", "--src", kit_dir)
         assert r.exit_code == 0, r.output
     a, b = tree_bytes(one), tree_bytes(three)
-    assert len(a) == 5 * 10 + 1 and a.keys() == b.keys()  # 5 heads of 10 files, and the manifest
+    hairy = sum(k.endswith("_hair.png") for k in a)  # heads whose drawn style has cards get its strand map
+    assert len(a) == 5 * 10 + hairy + 1 and a.keys() == b.keys()  # 5 heads of 10 files, and the manifest
     assert all(a[k] == b[k] for k in a), [k for k in a if a[k] != b[k]]
     # Shards run elsewhere and copied together: `facegen report` merges them.
     (three / "manifest.jsonl").unlink()
@@ -330,7 +331,7 @@ def test_procedural_textures_need_no_texture_models(kit_dir, tmp_path):
 def test_complete_heads_by_default_and_the_recipe_switch(kit_dir, tex, tmp_path):
     from facegen.io.obj import read_obj
 
-    recipe = write_recipe(tmp_path, tex, CROWD)
+    recipe = write_recipe(tmp_path, tex, CROWD + "hair: false\n")  # the head alone: skin + interior
     full, skin = tmp_path / "full", tmp_path / "skin"
     assert run("sample", recipe, "--out", full, "--count", 1, "--no-pictures", "--src", kit_dir).exit_code == 0
     skin_recipe = write_recipe(tmp_path, tex, CROWD + "interior: false\n", "skin.yaml")

@@ -4,7 +4,6 @@ multi-component OBJ / GLB writer and the whole-head expression deltas."""
 from __future__ import annotations
 
 import json
-import os
 import struct
 
 import numpy as np
@@ -262,16 +261,6 @@ def _read_glb(data: bytes):
     assert (magic, version, total) == (0x46546C67, 2, len(data))
     jlen, _ = struct.unpack_from("<II", data, 12)
     return json.loads(data[20 : 20 + jlen])
-
-
-@pytest.fixture(scope="module")
-def validator():
-    try:
-        return gltf_validator.ensure_validator()
-    except gltf_validator.ValidatorUnavailable as e:
-        if os.environ.get("CI"):
-            pytest.fail(f"the glTF validator is required in CI: {e}")
-        pytest.skip(f"glTF validator unavailable: {e}")
 
 
 def test_head_glb_content(model, skin):

@@ -24,6 +24,7 @@ STAGES: tuple[tuple[str, ...], ...] = (
     ("data",),
     ("shape", "texture"),
     ("interior",),
+    ("hair",),
     ("assets",),
     ("run",),
     ("studio",),

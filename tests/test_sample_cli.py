@@ -44,8 +44,9 @@ def test_head_i_is_the_same_whatever_the_count(shipped, kit_dir, tmp_path):
                                          "--no-pictures", "--src", str(kit_dir)]).exit_code == 0
     for name in ("head_9_00000/head_9_00000.obj", "head_9_00001/head_9_00001.glb"):
         assert (a / name).read_bytes() == (b / name).read_bytes()
-    assert not np.allclose(read_obj(a / "head_9_00000/head_9_00000.obj").verts,
-                           read_obj(b / "head_9_00002/head_9_00002.obj").verts)
+    skin = 11248  # heads differ in their hair styles (card counts), so compare the skins
+    assert not np.allclose(read_obj(a / "head_9_00000/head_9_00000.obj").verts[:skin],
+                           read_obj(b / "head_9_00002/head_9_00002.obj").verts[:skin])
 
 
 def test_sample_with_a_missing_model_exits_3(kit_dir, tmp_path):

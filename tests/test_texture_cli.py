@@ -213,5 +213,8 @@ def test_eval_texture_reports_every_measure(template, tmp_path):
             "--picture", tmp_path / "e.png")
     assert r.exit_code == 0, r.output
     body = json.loads((tmp_path / "e.json").read_text())
-    assert {"fid_features", "fid_region_lab", "tones", "nearest_train", "seams", "upscaler"} <= set(body)
+    assert {"fid_features", "fid_region_lab", "tones", "nearest_train", "seams", "upscaler", "kid_features",
+            "gamut"} <= set(body)
+    assert "full_res" not in body  # 32-px tiles hold no 64-px patches: left out, not faked
+    assert "KID (features)" in r.output and "out-of-gamut skin" in r.output
     assert read_image(tmp_path / "e.png").dtype == np.uint8

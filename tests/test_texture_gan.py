@@ -78,7 +78,7 @@ def test_generator_and_discriminator_shapes(cfg):
 def test_default_architecture_sizes():
     cfg = GanConfig()
     assert (cfg.height, cfg.width) == (128, 256)
-    assert [cfg.channels(h) for h in cfg.block_heights] == [128, 128, 128, 64, 32, 16]
+    assert [cfg.channels_at(h) for h in cfg.block_heights] == [128, 128, 128, 64, 32, 16]
     assert 0.8e6 < count_params(Generator(cfg)) < 2e6
 
 

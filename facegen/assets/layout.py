@@ -191,3 +191,115 @@ def head_obj_faces(components: Iterable[Component]) -> bytes:
         faces.append(face_lines(c.polys, uvs, {0: c.name}, c.material))
         offset += len(uv)
     return ("".join(vt) + "".join(faces)).encode("ascii")
+
+
+# --------------------------------------------------------------------------- levels of detail
+
+LOD_RATIOS = (0.5, 0.25, 0.125)  # triangles of LOD 1, 2, 3 against LOD 0, per component
+MAX_LODS = 1 + len(LOD_RATIOS)  # LOD 0 (the full head) and its coarser levels
+LOD_VERSION = 1  # bump when the decimation changes: the cache key holds it
+
+
+@dataclass(frozen=True, eq=False)
+class LodLayout:
+    """Level ``level`` (1 ..) of a model's heads: one topology for every head of the model.
+
+    used:       (n,) int64 sorted head vertices the level keeps; its vertex j is head vertex
+                ``used[j]`` (the level of a head is ``head.verts[used]``, of a morph target
+                ``delta[used]``)
+    components: the level's components (the head's names, materials and UVs; triangles padded
+                to (F, 4) with -1; rigid pieces keep their rest normals for the vertices kept)
+    layout:     their HeadLayout, for the writers
+    """
+
+    level: int
+    used: np.ndarray
+    components: tuple[Component, ...]
+    layout: HeadLayout
+
+
+def _lod_key(components: tuple[Component, ...], rest_verts: np.ndarray) -> str:
+    h = hashlib.sha256(f"lods {LOD_VERSION} {LOD_RATIOS}".encode())
+    h.update(np.ascontiguousarray(rest_verts, dtype="<f8").tobytes())
+    for c in components:
+        h.update(c.name.encode() + b"\0")
+        for a in (c.polys, c.poly_uvs, c.uvs):
+            h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+def lod_chain(components: Iterable[Component], rest_verts) -> list[list]:
+    """Per component, its decimation Levels (facegen.meshops.lodchain) at LOD_RATIOS, made from
+    the rest positions ``rest_verts`` (the kit's neutral head) once and kept in
+    ``$FACEGEN_CACHE/lods/`` keyed by the components' topology and UVs and those positions.
+
+    A vertex another component uses (the sockets' seam with the skin) is never removed, so the
+    pieces stay joined at every level."""
+    from ..io.npzcache import cache_dir, read_arrays, write_arrays
+    from ..meshops.lodchain import Level, decimation_chain
+
+    comps = tuple(components)
+    rest = np.asarray(rest_verts, dtype=np.float64)
+    key = _lod_key(comps, rest)
+    path = cache_dir() / "lods" / f"{key[:32]}.npz"
+    stored = read_arrays(path, key)
+    names = [f"{i}.{k}.{a}" for i in range(len(comps)) for k in range(len(LOD_RATIOS)) for a in ("tris", "uvs", "src")]
+    if stored is not None and all(n in stored for n in names):
+        return [[Level(stored[f"{i}.{k}.tris"], stored[f"{i}.{k}.uvs"], stored[f"{i}.{k}.src"])
+                 for k in range(len(LOD_RATIOS))] for i in range(len(comps))]
+    users = np.zeros((len(rest), len(comps)), bool)
+    for i, c in enumerate(comps):
+        p = np.asarray(c.polys)
+        users[p[p >= 0], i] = True
+    shared = users.sum(1) > 1
+    chain = []
+    for c in comps:
+        tris, tri_uvs = triangulate(np.asarray(c.polys)), triangulate(np.asarray(c.poly_uvs))
+        chain.append(decimation_chain(rest, tris, tri_uvs, c.uvs, LOD_RATIOS, fixed=shared))
+    arrays = {}
+    for i, levels in enumerate(chain):
+        for k, lv in enumerate(levels):
+            arrays.update({f"{i}.{k}.tris": lv.tris, f"{i}.{k}.uvs": lv.tri_uvs, f"{i}.{k}.src": lv.source})
+    write_arrays(path, key, arrays, "LOD decimation")
+    return chain
+
+
+def _poly_of_tri(polys: np.ndarray) -> np.ndarray:
+    """(T,) the polygon of each triangle of triangulate(polys)."""
+    polys = np.asarray(polys)
+    per = np.where(polys[:, 3] >= 0, 2, 1) if polys.shape[1] == 4 else np.ones(len(polys), np.int64)
+    return np.repeat(np.arange(len(polys)), per)
+
+
+def lod_layouts(components: Iterable[Component], rest_verts, lods: int) -> tuple[LodLayout, ...]:
+    """The LodLayouts of levels 1 .. ``lods`` - 1 (``lods`` counts LOD 0; at most MAX_LODS)."""
+    comps = tuple(components)
+    if not 0 <= lods <= MAX_LODS:
+        raise ValueError(f"lods must be in 0 .. {MAX_LODS}, got {lods}")
+    if lods <= 1:
+        return ()
+    chain = lod_chain(comps, rest_verts)
+    poly_of = [_poly_of_tri(np.asarray(c.polys)) for c in comps]
+    out = []
+    for k in range(lods - 1):
+        levels = [chain[i][k] for i in range(len(comps))]
+        used = np.unique(np.concatenate([lv.tris.ravel() for lv in levels]))
+        remap = np.full(len(rest_verts), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        lod_comps = []
+        for c, lv, pof in zip(comps, levels, poly_of):
+            uv_used, uv_local = np.unique(lv.tri_uvs, return_inverse=True)
+            pad = np.full((len(lv.tris), 1), -1, np.int64)
+            polys = np.concatenate([remap[lv.tris], pad], 1)
+            poly_uvs = np.concatenate([uv_local.reshape(-1, 3), pad], 1)
+            a, b = c.vertex_range
+            own = used[(used >= a) & (used <= b)]
+            rng = (int(remap[own[0]]), int(remap[own[-1]])) if len(own) else (0, -1)
+            rest_normals = None if c.rest_normals is None else np.asarray(c.rest_normals)[own - a]
+            lc = Component(c.name, c.material, np.asarray(c.poly_index)[pof[lv.source]], polys,
+                           np.asarray(c.uvs)[uv_used], poly_uvs, rng, c.rigid, rest_normals)
+            _read_only(lc.polys, lc.poly_uvs, lc.uvs, lc.poly_index, used)
+            lod_comps.append(lc)
+        lod_comps_t = tuple(lod_comps)
+        out.append(LodLayout(k + 1, used, lod_comps_t, head_layout(lod_comps_t, len(used))))
+    return tuple(out)

@@ -32,6 +32,8 @@ THUMB_PX = 256
 PREVIEW_DECIMATE = {"teeth_upper": 0.2, "teeth_lower": 0.2, "gums_tongue": 0.2, "mouth_socket": 0.2,
                     "eye_socket_left": 0.3, "eye_socket_right": 0.3}
 PREVIEW_VIEWS = ("front", "three_quarter")
+HAIR = "hair"  # facegen.hair's component (the writers need no name: it is one more component)
+PREVIEW_HAIR_STEP = 1  # thumbnails draw every n-th hair card (its poly_index is the card); 2 looked patchy
 PREVIEW_EYE_MARGIN = 0.3  # keep sclera triangles facing a camera down to cos = -0.3 (eyes turn a little per head)
 
 
@@ -156,12 +158,13 @@ def head_preview(head, skin_colors: np.ndarray, materials: Sequence[Material], *
 
 
 def _shown(components: tuple, materials: Sequence[Material]) -> tuple:
-    """The components drawn: the skin, and every other one whose material is opaque."""
+    """The components drawn: the skin, the hair cards (facegen.hair: alpha-masked, drawn in their
+    strands' colour) and every other one whose material is opaque."""
     by_name = {m.name: m for m in materials}
     out = []
     for comp in components:
         mat = by_name.get(comp.material)
-        if comp.name == "skin" or (mat is not None and mat.alpha_mode == "OPAQUE"):
+        if comp.name in ("skin", HAIR) or (mat is not None and mat.alpha_mode == "OPAQUE"):
             out.append(comp)
     return tuple(out)
 
@@ -183,6 +186,8 @@ def _preview_tris(components: tuple, rest: np.ndarray | None) -> tuple[np.ndarra
             used, local = np.unique(tris, return_inverse=True)
             d = decimate(np.asarray(rest)[used], local.reshape(-1, 3), max(4, int(len(used) * share)))
             tris = used[d.kept][d.tris]
+        elif c.name == HAIR:  # every PREVIEW_HAIR_STEP-th card
+            tris = triangulate(np.asarray(c.polys)[np.asarray(c.poly_index) % PREVIEW_HAIR_STEP == 0])
         elif rest is not None and c.name in IRIS_POLYS:
             sclera = np.asarray(c.polys)[np.asarray(c.poly_index) < IRIS_POLYS[c.name][0]]
             tris = triangulate(sclera)

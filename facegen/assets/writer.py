@@ -37,7 +37,7 @@ from ..io.atomic import atomic_write_bytes
 from ..io.obj import fixed_lines, mtl_bytes
 from ..meshops.geometry import check_finite
 from ..meshops.normals import incidence, unit_normals, vertex_normals
-from .layout import HeadLayout, SkinLayout, head_layout, head_obj_faces, shaded_tris, skin_layout
+from .layout import HeadLayout, LodLayout, SkinLayout, head_layout, head_obj_faces, shaded_tris, skin_layout
 
 if TYPE_CHECKING:
     from ..template import Template
@@ -466,7 +466,7 @@ TARGET_EPS_MM = 1e-4  # a component's morph target is written when some vertex m
 
 def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albedo_png: bytes | None = None,
                    morph_targets=None, normals: np.ndarray | None = None,
-                   layout: HeadLayout | None = None) -> bytes:
+                   layout: HeadLayout | None = None, lods: Sequence[LodLayout] = ()) -> bytes:
     """A glTF 2.0 binary of a complete head: a root node ``name`` with one child node and one
     mesh per component, each a triangle primitive with its own seam-split vertices (POSITION in
     metres with min/max, NORMAL of the unsplit whole head, TEXCOORD_0 = (u, 1 - v) of its
@@ -477,12 +477,16 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
     the targets that move it (any vertex by more than TARGET_EPS_MM), named in its
     mesh.extras.targetNames, weights 0. ``normals``: head_normals(head) when the caller has
     them already (a thumbnail shades with the same). ``layout``: the model's head_layout (else
-    one is built here). Same inputs give the same bytes.
+    one is built here). ``lods``: the model's LodLayouts (levels 1 ..): each level is one more
+    root node ``<name>_lod<k>`` with its own meshes (``<component>_lod<k>``, the same materials
+    and maps, the full head's normals and morph targets at its vertices), named by the first
+    root's ``MSFT_lod`` extension. Same inputs give the same bytes.
     """
     v = _checked_head(head)
     mats = _checked_materials(head, materials, albedo_png)
     targets = _checked_head_targets(len(v), morph_targets)
     comps = tuple(head.components)
+    lod_levels = _checked_lods(lods, comps, len(v))
     layout = _fitting(layout, comps, len(v)) or head_layout(comps, len(v))
     if normals is None:
         normals_all = _head_normals(head, v, comps, layout)
@@ -520,6 +524,53 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
 
     meshes: list[dict[str, Any]] = []
     nodes: list[dict[str, Any]] = [{"name": name, "children": list(range(1, len(comps) + 1))}]
+    _head_meshes(buf, accessors, meshes, nodes, comps, layout, v, normals_all, targets, moves, mats, used, "")
+    lod_roots = []
+    for lod in lod_levels:
+        lv = lod.used
+        lod_head = _lod_head(head, v[lv], lod)
+        lod_normals = normals_all[lv]  # LOD 0's: a level shades like the full head (and costs nothing)
+        lod_roots.append(len(nodes))
+        root: dict[str, Any] = {"name": f"{name}_lod{lod.level}", "children": []}
+        nodes.append(root)
+        root["children"] = _head_meshes(buf, accessors, meshes, nodes, lod.components, lod.layout, lod_head.verts,
+                                        lod_normals, [(t, d[lv]) for t, d in targets], moves[:, lv], mats, used,
+                                        f"_lod{lod.level}")
+    if lod_roots:
+        # MSFT_lod: the root holds the full head and names its coarser levels; a viewer without the
+        # extension shows the full head (the levels are in no scene).
+        nodes[0]["extensions"] = {"MSFT_lod": {"ids": lod_roots}}
+        nodes[0]["extras"] = {"MSFT_screencoverage": list(LOD_SCREEN_COVERAGE[: len(lod_roots) + 1])}
+    for img in images:
+        img["bufferView"] = buf.add(img.pop("_png"))
+    binary = buf.bytes()
+    doc = {
+        "asset": {"version": "2.0", "generator": "facegen"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": nodes,
+        "meshes": meshes,
+        "materials": material_docs,
+    }
+    if textures:
+        doc["textures"] = textures
+        doc["samplers"] = [{"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR,
+                            "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}]
+        doc["images"] = images
+    doc.update({"accessors": accessors, "bufferViews": buf.views, "buffers": [{"byteLength": len(binary)}]})
+    if lod_roots:
+        doc["extensionsUsed"] = ["MSFT_lod"]
+    return _glb_container(doc, binary)
+
+
+# MSFT_lod's screen coverage thresholds (share of the viewport's height) for LOD 0, 1, 2, 3.
+LOD_SCREEN_COVERAGE = (0.25, 0.1, 0.04, 0.0)
+
+
+def _head_meshes(buf, accessors, meshes, nodes, comps, layout, v, normals_all, targets, moves, mats, used,
+                 suffix: str) -> list[int]:
+    """One node and one mesh per component (its name + ``suffix``); returns the node indices."""
+    first = len(nodes)
     for c, part in zip(comps, layout.parts):
         m = mats[c.material]
         vert_index = part.vert_index
@@ -539,7 +590,7 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
         })
         primitive: dict[str, Any] = {"attributes": attributes, "indices": len(accessors) - 1,
                                      "material": used.index(c.material), "mode": _TRIANGLES}
-        mesh: dict[str, Any] = {"name": c.name, "primitives": [primitive]}
+        mesh: dict[str, Any] = {"name": c.name + suffix, "primitives": [primitive]}
         moving = [targets[t] for t in np.nonzero(moves[:, vert_index].any(1))[0]]
         if moving:
             primitive["targets"] = [{"POSITION": _vec_accessor(buf, accessors, d[vert_index] * np.float32(MM_TO_M),
@@ -547,25 +598,30 @@ def head_glb_bytes(head, *, name: str, materials: Sequence[Material] = (), albed
             mesh["weights"] = [0.0] * len(moving)
             mesh["extras"] = {"targetNames": [t for t, _ in moving]}
         meshes.append(mesh)
-        nodes.append({"name": c.name, "mesh": len(meshes) - 1})
-    for img in images:
-        img["bufferView"] = buf.add(img.pop("_png"))
-    binary = buf.bytes()
-    doc = {
-        "asset": {"version": "2.0", "generator": "facegen"},
-        "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": nodes,
-        "meshes": meshes,
-        "materials": material_docs,
-    }
-    if textures:
-        doc["textures"] = textures
-        doc["samplers"] = [{"magFilter": _LINEAR, "minFilter": _LINEAR_MIPMAP_LINEAR,
-                            "wrapS": _CLAMP_TO_EDGE, "wrapT": _CLAMP_TO_EDGE}]
-        doc["images"] = images
-    doc.update({"accessors": accessors, "bufferViews": buf.views, "buffers": [{"byteLength": len(binary)}]})
-    return _glb_container(doc, binary)
+        nodes.append({"name": c.name + suffix, "mesh": len(meshes) - 1})
+    return list(range(first, len(nodes)))
+
+
+def _checked_lods(lods, comps: tuple, n_verts: int) -> tuple[LodLayout, ...]:
+    """``lods`` when each is a LodLayout of these components' model (else BadInputError 'lods')."""
+    out = tuple(lods or ())
+    names = [c.name for c in comps]
+    for i, lod in enumerate(out):
+        if (not isinstance(lod, LodLayout) or [c.name for c in lod.components] != names
+                or len(lod.used) == 0 or int(lod.used[-1]) >= n_verts):
+            raise BadInputError("is not a LodLayout of this head's model (facegen.assets.layout.lod_layouts)",
+                                key=f"lods[{i}]")
+    return out
+
+
+def _lod_head(head, verts: np.ndarray, lod: LodLayout):
+    """The head at level ``lod``: its kept vertices and the level's components, the rest as is."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    if dataclasses.is_dataclass(head) and not isinstance(head, type):
+        return dataclasses.replace(head, verts=verts, components=lod.components)
+    return SimpleNamespace(verts=verts, components=lod.components, rigid=getattr(head, "rigid", None))
 
 
 def write_head_asset(
@@ -580,6 +636,7 @@ def write_head_asset(
     formats: Sequence[str] = FORMATS,
     normals: np.ndarray | None = None,
     layout: HeadLayout | None = None,
+    lods: Sequence[LodLayout] = (),
 ) -> dict[str, str]:
     """write_asset for a complete head (facegen.interior.complete_head): returns {file: sha256}.
 
@@ -588,12 +645,14 @@ def write_head_asset(
     encoded before the first write (bad input raises BadInputError naming the key and writes
     nothing); each write is atomic, maps and MTL before the OBJ. Morph targets go into the .glb.
     ``layout``: the model's head_layout (load_models keeps one per model); without it one is
-    built here.
+    built here. ``lods``: the model's LodLayouts (facegen.assets.layout.lod_layouts): the .glb
+    holds every level (MSFT_lod) and each level k gets ``<id>_lod<k>.obj`` (the same MTL and maps).
     """
     folder, asset_id, formats, png = _checked_target(folder, asset_id, formats, albedo_png)
     v = _checked_head(head)
     mats = _checked_materials(head, materials, png)
     comps = tuple(head.components)
+    lod_levels = _checked_lods(lods, comps, len(v))
     layout = _fitting(layout, comps, len(v)) or head_layout(comps, len(v))
     used = list(dict.fromkeys(c.material for c in comps))
     files: dict[str, bytes] = {}
@@ -608,9 +667,16 @@ def write_head_asset(
                                   layout=layout)
         files[f"{asset_id}.mtl"] = mtl
         files[f"{asset_id}.obj"] = obj
+        for lod in lod_levels:
+            lod_head = _lod_head(head, v[lod.used], lod)
+            n_tris = sum(int(p.tris.shape[0]) for p in lod.layout.parts)
+            lines = [*header_lines, f"level of detail {lod.level}: {len(lod.used)} of the head's {len(v)} vertices, "
+                     f"{n_tris} triangles; materials and maps those of {asset_id}.obj"]
+            files[f"{asset_id}_lod{lod.level}.obj"] = head_obj_bytes(lod_head, asset_id=asset_id, materials=mat_list,
+                                                                     header_lines=lines, layout=lod.layout)[0]
     if "glb" in formats:
         files[f"{asset_id}.glb"] = head_glb_bytes(head, name=asset_id, materials=mat_list, morph_targets=morph_targets,
-                                                  normals=normals, layout=layout)
+                                                  normals=normals, layout=layout, lods=lod_levels)
     for file_name, data in files.items():  # maps and MTL before the OBJ that refers to them
         atomic_write_bytes(folder / file_name, data)
     return {file_name: layout.digest(files[file_name]) for file_name in sorted(files)}

@@ -18,6 +18,21 @@ def _keep_in_meta(ctx, param, value):
 
 
 _NO_SPACE_CHECK = "facegen.no_space_check"
+_LODS = "facegen.lods"
+MAX_LODS = 4  # facegen.assets.layout.MAX_LODS (a plain number here: the option loads nothing)
+
+
+def _keep_lods(ctx, param, value):
+    ctx.meta[_LODS] = value
+
+
+_HAIR = "facegen.hair"
+# facegen.hair.styles.STYLE_NAMES and 'random' (plain names here: the option loads nothing)
+HAIR_CHOICES = ("random", "buzz_cut", "short", "medium", "long_tied", "receding", "none")
+
+
+def _keep_hair(ctx, param, value):
+    ctx.meta[_HAIR] = value
 
 
 def batch_options(fn):
@@ -37,6 +52,13 @@ def batch_options(fn):
         click.option("--no-space-check", is_flag=True, expose_value=False, callback=_keep_in_meta,
                      help="Start even when the estimated size of the assets exceeds the free disk space."),
         click.option("--src", type=click.Path(), help=SRC_HELP),
+        # Kept in ctx.meta like --no-space-check: it overrides the recipe's `lods` key.
+        click.option("--lods", type=click.IntRange(min=0, max=MAX_LODS), expose_value=False, callback=_keep_lods,
+                     help="Levels of detail N (overrides the recipe's 'lods'): LOD 0 and LODs at about 50 / 25 / "
+                          "12 % of the triangles, in the .glb (MSFT_lod) and as <id>_lod<k>.obj; 0 or 1: none."),
+        click.option("--hair", type=click.Choice(HAIR_CHOICES), expose_value=False, callback=_keep_hair,
+                     help="Hair cards on every complete head: this style, or random (drawn per head); overrides the "
+                          "recipe's 'hair' style (default: the recipe's, else none)."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -53,6 +75,16 @@ def _run_recipe(recipe, *, model_name, shard, resume, overwrite, jobs, backend, 
     check_run_options(resume=resume, overwrite=overwrite)  # before the models load
     ctx = click.get_current_context(silent=True)
     space_check = not (ctx is not None and ctx.meta.get(_NO_SPACE_CHECK))
+    if ctx is not None and ctx.meta.get(_LODS) is not None:
+        import dataclasses
+
+        recipe = dataclasses.replace(recipe, lods=int(ctx.meta[_LODS]))
+    if ctx is not None and ctx.meta.get(_HAIR) is not None:
+        import dataclasses
+
+        from ..hair.styles import HairSetting
+
+        recipe = dataclasses.replace(recipe, hair=dataclasses.replace(recipe.hair or HairSetting(), style=ctx.meta[_HAIR]))
     models = load_models(recipe, src, model_name)
     result = run_batch(recipe, models, shard=shard, resume=resume, overwrite=overwrite, jobs=jobs, backend=backend,
                        pictures=not no_pictures, src=src, model_name=model_name, space_check=space_check)

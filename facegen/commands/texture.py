@@ -108,14 +108,21 @@ def data_import_albedo(folder, out, size, train_size, overwrite, src):
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--mean-base", is_flag=True,
               help="Generate maps as the training maps' mean plus what the network adds (docs/textures.md).")
+@click.option("--output", type=click.Choice(["rgb", "skin-params"]), default="rgb", show_default=True,
+              help="What G makes: sRGB atlases, or skin-model parameter maps (melanin, hemoglobin, hair, "
+                   "residual; colour by texture/skinparams.py), the maps fitted per texel for training.")
+@click.option("--decode-scale", type=click.IntRange(min=1), default=1, show_default=True,
+              help="skin-params: decode colour at this multiple of --height.")
 @click.option("--checkpoint-minutes", type=click.FloatRange(min=0), default=3.0, show_default=True)
 @click.option("--sample-minutes", type=click.FloatRange(min=0), default=5.0, show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last checkpoint.")
 @click.option("--dry-run", is_flag=True, help="Print the resolved options as JSON and stop.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@click.option("--threads", type=click.IntRange(min=1), help="torch threads (default: torch's own choice).")
 @user_errors
 def train_texture(data, out, height, latent, mapping_layers, channel_base, channel_max, kimg, minutes, batch_size,
-                  lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, checkpoint_minutes, sample_minutes, resume,
-                  dry_run):
+                  lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, output, decode_scale, checkpoint_minutes,
+                  sample_minutes, resume, dry_run, src, threads):
     """Train the StyleGAN2-ADA-style texture generator on an albedo set.
 
     Writes weights.safetensors + config.json (the EMA generator) every --checkpoint-minutes,
@@ -130,14 +137,24 @@ def train_texture(data, out, height, latent, mapping_layers, channel_base, chann
     from ..texture.train_gan import GanTrainConfig, train_texture_gan
 
     arch = GanConfig(height=height, width=2 * height, z_dim=latent, w_dim=latent, mapping_layers=mapping_layers,
-                     channel_base=channel_base, channel_max=channel_max, mean_base=mean_base)
+                     channel_base=channel_base, channel_max=channel_max, mean_base=mean_base, output=output,
+                     channels=3 if output == "rgb" else 10, decode_scale=decode_scale)
     cfg = GanTrainConfig(batch_size=batch_size, lr=lr, kimg=kimg, max_minutes=minutes, r1_gamma=gamma, ada=ada,
                          ada_target=ada_target, ada_kimg=ada_kimg, seed=seed,
                          checkpoint_minutes=checkpoint_minutes, sample_minutes=sample_minutes)
     if dry_run:
         click.echo(json.dumps({"data": data, "out": out, "gan": arch.to_json(), "train": cfg.to_json()}, indent=2))
         return
-    r = train_texture_gan(data, out, arch, cfg, resume=resume)
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    template = None
+    if output == "skin-params":
+        from ..template import load_template
+
+        template = load_template(src)
+    r = train_texture_gan(data, out, arch, cfg, resume=resume, template=template)
     click.echo(f"step {r.get('step')}, {r.get('kimg')} kimg, augment p {r.get('augment_p', 0):.3f}; model in {out}")
 
 
@@ -201,14 +218,17 @@ def train_upscaler_cmd(data, out, scale, features, blocks, steps, minutes, batch
 @click.option("--count", type=click.IntRange(min=2), default=200, show_default=True, help="Generated maps.")
 @click.option("--upscaler-maps", type=click.IntRange(min=1), default=8, show_default=True,
               help="Held-out full-size maps for the upscaler measures.")
+@click.option("--full-maps", type=click.IntRange(min=0), default=16, show_default=True,
+              help="Full-size maps per set for the patch, per-region energy and gamut measures (0: skip; needs "
+                   "the upscaler).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--json", "json_out", type=click.Path(dir_okay=False), help="Also write the figures here as JSON.")
 @click.option("--picture", type=click.Path(dir_okay=False),
               help="Also write a PNG: generated atlases beside training ones.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
-def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, upscaler_maps, seed, json_out,
-                 picture, src):
+def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, upscaler_maps, full_maps, seed,
+                 json_out, picture, src):
     """Fidelity, coverage, memorization, upscaler and seam measures (docs/textures.md).
 
     \b
@@ -236,24 +256,57 @@ def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, u
         if upscaler_name is not False:
             up = load_upscaler(upscaler_name)
     train_set, held_set = load_albedo_set(data), load_albedo_set(heldout)
-    px = G.cfg.height
+    px = G.cfg.out_height
     train = from_srgb8(np.asarray(train_set.stack(px)))
     held = from_srgb8(np.asarray(held_set.stack(px)))
     if len(held) < 2:
         raise BadInputError("needs at least 2 held-out maps", path=heldout)
-    gen = sample_albedo(G, count, seed)
+    from ..texture.pixels import to_srgb8
+
+    # as stored and shipped: 8-bit sRGB (the real maps are; float maps differ in the finest bands)
+    gen = from_srgb8(to_srgb8(sample_albedo(G, count, seed)))
     gen_full, gen_raw, held_full = None, None, None
     if up is not None:
-        gen_full, gen_raw = upscaled_samples(G, up, template, min(count, 16), seed)
+        gen_full, gen_raw = upscaled_samples(G, up, template, max(min(count, 16), full_maps), seed)
+        gen_full = from_srgb8(to_srgb8(gen_full))
         held_full = [held_set.image(i, linear=False).astype(np.float32) / 255.0
                      for i in range(min(upscaler_maps, len(held_set)))]
     r = texture_report(template, gen, train, held, generated_full=gen_full, upscaler=up,
                        heldout_full_srgb=held_full, seed=seed)
     if gen_raw is not None:
         r["seams_raw"] = seam_report(template, gen_raw)
+    from ..texture.evaluate import atlas_features, atlas_kid, full_res_features, full_res_report, region_masks
+    from ..texture.skinparams import gamut_report
+
+    masks = region_masks(template, px)
+    pick = np.random.default_rng(seed).permutation(len(train))[: len(gen)]
+    r["kid_features"] = atlas_kid(atlas_features(gen, masks), atlas_features(held, masks),
+                                  atlas_features(train[pick], masks))
+    r["gamut"] = {"generated": gamut_report(gen, template), "heldout": gamut_report(held, template)}
+    n_full = min(full_maps, len(held_set), len(train_set), 0 if gen_full is None else len(gen_full))
+    from ..texture.evaluate import PATCH
+
+    # patches need tiles of at least 4 patches; the held-out maps must be the generated maps' size
+    if n_full >= 2 and gen_full.shape[1] >= 4 * PATCH and held_set.tile_px == gen_full.shape[1]:
+        held_f = full_res_features((held_set.image(i) for i in range(n_full)), template)
+        train_f = full_res_features((train_set.image(i) for i in range(n_full)), template)
+        r["full_res"] = full_res_report(full_res_features(gen_full[:n_full], template), train_f, held_f)
+        r["gamut"]["generated_full"] = gamut_report(gen_full[:n_full], template)
     f, c = r["fid_features"], r["fid_region_lab"]
     click.echo(f"Frechet (features)    generated {f['generated_vs_heldout']:.2f}   floor {f['floor_train_vs_heldout']:.2f}")
     click.echo(f"Frechet (region Lab)  generated {c['generated_vs_heldout']:.2f}   floor {c['floor_train_vs_heldout']:.2f}")
+    k = r["kid_features"]
+    click.echo(f"KID (features)        generated {k['generated_vs_heldout']:.3f}   floor {k['floor_train_vs_heldout']:.3f}")
+    if "full_res" in r:
+        fr = r["full_res"]
+        for name in fr["patch_frechet"]:
+            pf, pk = fr["patch_frechet"][name], fr["patch_kid"][name]
+            click.echo(f"patches {name:<6}        Frechet {pf['generated']:.2f} (floor {pf['floor']:.2f}), KID "
+                       f"{pk['generated']:.3f} (floor {pk['floor']:.3f}), HF energy / held-out "
+                       f"{fr['hf_ratio'][name]:.2f} (floor {fr['hf_ratio_floor'][name]:.2f}, want 0.8..1.2)")
+    g = r["gamut"]
+    click.echo(f"out-of-gamut skin     generated {100 * g['generated']['out_of_gamut_share']:.2f} %, held-out "
+               f"{100 * g['heldout']['out_of_gamut_share']:.2f} % (want <= 1 %; delta E > {g['heldout']['threshold_delta_e']:g})")
     t = r["tones"]
     click.echo(f"tones (ITA)           coverage {t['coverage']:.2f}; train {t['train_range_deg'][0]:.0f}..{t['train_range_deg'][1]:.0f} deg, "
                f"generated {t['generated_range_deg'][0]:.0f}..{t['generated_range_deg'][1]:.0f} deg")
@@ -268,7 +321,7 @@ def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, u
     if "upscaler" in r:
         u = r["upscaler"]
         click.echo(f"upscaler              PSNR {u['psnr_model_db']:.2f} dB vs bicubic {u['psnr_bicubic_db']:.2f} dB "
-                   f"(gain {u['psnr_gain_db']:.2f}, want >= 1); HF energy ratio {u['hf_ratio_model']:.2f} "
+                   f"(gain {u['psnr_gain_db']:.2f}, want >= -2.5); HF energy ratio {u['hf_ratio_model']:.2f} "
                    f"(bicubic {u['hf_ratio_bicubic']:.2f}, want 0.8..1.2)")
     if json_out:
         write_json(json_out, {"model": str(G.source), "upscaler": str(getattr(up, "source", "")) or None,
@@ -330,6 +383,62 @@ def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr
     click.echo(f"wrote {count} atlases ({len(files)} files) to {out}")
 
 
+@click.command("texture-detail")
+@click.option("--data", type=click.Path(), required=True, help="Albedo set with full-size maps (the training set).")
+@click.option("--upscaler", "upscaler_name",
+              help="The x8 upscaler the detail completes (default: none, bicubic + the layout map).")
+@click.option("--out", type=click.Path(file_okay=False), required=True,
+              help="New upscaler folder: the upscaler with its fitted detail synthesizer.")
+@click.option("--maps", type=click.IntRange(min=2), default=32, show_default=True, help="Full-size maps fitted.")
+@click.option("--hair-px", type=click.IntRange(min=0), default=64, show_default=True,
+              help="Condition the detail on the maps' hair opacity, fitted at this tile size (skin parameters); "
+                   "0: on the layout alone.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option("--overwrite", is_flag=True, help="Replace an existing folder at --out.")
+@click.option("--src", type=click.Path(), help=SRC_HELP)
+@user_errors
+def train_detail_cmd(data, upscaler_name, out, maps, hair_px, seed, overwrite, src):
+    """Fit the x8 stage's detail synthesizer (texture/detail.py) to an albedo set's full-size maps.
+
+    
+    Examples:
+      facegen train texture-detail --data data/albedo300 --upscaler models/texture-upscaler --out runs/tex-up-detail
+    """
+    import time
+    from pathlib import Path
+
+    import numpy as np
+
+    from ..core.errors import BadInputError
+    from ..texture import load_albedo_set
+    from ..texture.detail import attach_detail, fit_detail, save_bicubic_detail
+    from ..texture.sample import load_upscaler
+
+    if Path(out).exists() and not overwrite:
+        raise BadInputError("exists; pass --overwrite to replace it", path=out)
+    t0 = time.time()
+    dataset = load_albedo_set(data)
+    up = load_upscaler(upscaler_name) if upscaler_name else None
+    hair = None
+    if hair_px:
+        from ..template import load_template
+        from ..texture.skinparams import skin_param_stack
+
+        stack = skin_param_stack(dataset, hair_px, load_template(src))
+        hair = (np.clip(np.asarray(stack[:maps, 2]), -1, 1) + 1) * 0.5
+    model = fit_detail(dataset, up, maps=maps, hair_maps=hair, seed=seed)
+    extra = {"data": str(data), "maps": min(maps, len(dataset)), "hair_px": hair_px, "seed": seed,
+             "energy_calibration": round(model.calibration, 4),
+             "seconds": round(time.time() - t0, 1),
+             "dataset": {k: dataset.meta.get(k) for k in ("source", "count", "tile_px")}}
+    if up is None:
+        save_bicubic_detail(model, out, extra)
+    else:
+        attach_detail(up.source, model, out, extra)
+    click.echo(f"fitted the detail synthesizer on {min(maps, len(dataset))} maps in {time.time() - t0:.0f} s; "
+               f"upscaler + detail in {out}")
+
+
 def register(root: click.Group) -> None:
     """Add the texture commands to ``root``: to its ``data``, ``train`` and ``eval`` groups, and
     the ``texture`` group itself."""
@@ -337,6 +446,6 @@ def register(root: click.Group) -> None:
         if name not in root.commands:
             raise RuntimeError(f"facegen CLI has no '{name}' group to extend")
     for group, command in (("data", data_albedo), ("data", data_import_albedo), ("train", train_texture),
-                           ("train", train_upscaler_cmd), ("eval", eval_texture)):
+                           ("train", train_upscaler_cmd), ("train", train_detail_cmd), ("eval", eval_texture)):
         root.commands[group].add_command(command)
     root.add_command(texture)

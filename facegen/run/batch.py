@@ -47,7 +47,7 @@ from .names import (
     RUN_JSON,
     STAGING_DIR,
 )
-from .recipe import Recipe, item_id, item_spec, spec_hash
+from .recipe import Recipe, hair_setting, item_id, item_spec, spec_hash
 from .worker import init_worker, run_item, use_models
 
 RUN_FORMAT = "facegen-run"
@@ -190,6 +190,7 @@ INTERIOR_MAPS_BYTES = 500_000  # eyes, lashes, teeth and gums, sockets, occlusio
 MTL_BYTES = 1_000  # 890
 THUMB_BYTES = 80_000  # 67 k
 HEAT_MAP_BYTES = 100_000  # per edit: 79 k
+HAIR_MAP_BYTES = 60_000  # the strand map of a head with hair cards: 46 k (in the GLB again)
 ITEM_BOOKKEEPING_BYTES = 16_000  # its manifest and log lines, its share of the report
 RUN_BYTES = 1_000_000  # run.json, recipe.yaml, the report's frame
 HEADROOM = 1.25  # other models and maps compress differently
@@ -209,6 +210,16 @@ def item_bytes(recipe: Recipe, models, index: int, pictures: bool) -> int:
             px = full_tile_px(models.gan, models.upscaler)
         albedo = int(ALBEDO_BYTES_PER_PX.get(tex.source, 1.5) * 2 * px * px)
     maps = INTERIOR_MAPS_BYTES if models.interior is not None else 0
+    hair = hair_setting(recipe)
+    if models.hair is not None and hair is not None:  # the item's own style: cards or none
+        from .heads import random_key
+
+        style = hair.style_for(recipe.seed, random_key(recipe, index))
+        if style != "none":
+            verts += models.hair.get(style, hair.density).topology.n_verts
+            maps += HAIR_MAP_BYTES
+    # Each level of detail repeats a share of the head's vertices (in the GLB, and as its own OBJ).
+    verts += sum(len(lod.used) for lod in models.lods)
     size = albedo + maps + ITEM_BOOKKEEPING_BYTES  # the PNG files are written with either format
     if "obj" in recipe.formats:
         size += OBJ_BYTES_PER_VERT * verts + MTL_BYTES
@@ -381,6 +392,12 @@ def recipe_text(recipe: Recipe) -> str:
              f"textures: {{enabled: {str(tex.enabled).lower()}, source: {tex.source}"
              + (f", resolution: {tex.resolution}" if tex.resolution else "") + "}",
              f"random: {{count: {recipe.random_count}, temperature: {recipe.random_temperature}}}"]
+    if recipe.lods:
+        lines.append(f"lods: {recipe.lods}")
+    if recipe.hair is not None:  # --hair given; without it the default applies on reading too
+        hair = recipe.hair
+        lines.append(f"hair: {{style: {hair.style}, density: {hair.density}"
+                     + (f", grey: {hair.grey}" if hair.grey is not None else "") + "}")
     if recipe.model:
         lines.insert(2, f"model: {recipe.model}")
     return "\n".join(lines) + "\n"

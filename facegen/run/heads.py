@@ -22,10 +22,11 @@ from ..core.blas import controller as blas_controller
 from ..core.blas import one_thread
 from ..core.errors import BadInputError
 from ..io.hashing import folder_hash
-from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, item_id
+from .recipe import BaseFace, FaceRecipe, PartControl, Recipe, hair_setting, item_id
 
 if TYPE_CHECKING:
-    from ..assets.layout import HeadLayout, SkinLayout
+    from ..assets.hair import HairLayouts
+    from ..assets.layout import HeadLayout, LodLayout, SkinLayout
     from ..assets.preview import PreviewLayout
     from ..interior import InteriorModel
     from ..shape.partvae import ShapeVAE
@@ -58,6 +59,8 @@ class Models:
     skin_layout: SkinLayout | None = None
     head_layout: HeadLayout | None = None  # with ``interior``
     preview: PreviewLayout | None = None  # with ``interior``
+    lods: tuple[LodLayout, ...] = ()  # levels 1 .. of the recipe's ``lods`` (facegen.assets.layout.lod_layouts)
+    hair: HairLayouts | None = None  # with ``interior`` and hair on (facegen.assets.hair)
 
 
 def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Models:
@@ -108,6 +111,25 @@ def load_models(recipe: Recipe, src=None, model_name: str | None = None) -> Mode
             raise BadInputError("the ARKit expression shapes exist only for the ICT template", key="expressions")
         models.expressions = head_expression_deltas(src) if models.interior is not None else expression_deltas(src)
     add_layouts(models)
+    if recipe.lods > 1:
+        if models.interior is None:
+            raise BadInputError("levels of detail are made for complete heads (interior: true)", path=recipe.file,
+                                key="lods")
+        from ..assets.layout import lod_layouts
+
+        models.lods = lod_layouts(models.interior.components, models.interior.neutral, recipe.lods)
+    hair = hair_setting(recipe)
+    if hair is not None and recipe.hair is not None and models.interior is None:
+        raise BadInputError("hair is grown on complete heads (interior: true)", path=recipe.file, key="hair")
+    if hair is not None and models.interior is not None and models.head_layout is not None:
+        from ..assets.hair import HairLayouts
+        from ..interior import interior_materials
+
+        with one_thread():
+            models.hair = HairLayouts(template, models.interior.components, models.interior.neutral,
+                                      interior_materials(models.interior, 0, 0),
+                                      tuple(png for png, _ in models.head_layout.map_digests), models.lods)
+            models.hair.prepare(hair)
     return models
 
 
@@ -134,7 +156,7 @@ def add_layouts(models: Models) -> None:
 def full_tile_px(gan: Generator, upscaler: Upscaler | None) -> int:
     """Pixels per UDIM tile of the maps the texture GAN (and upscaler) make."""
     s = upscaler.cfg.scale if upscaler is not None else 1
-    return gan.cfg.height * s
+    return gan.cfg.out_height * s
 
 
 def check_resolution(recipe: Recipe, gan: Generator, upscaler: Upscaler | None) -> None:
@@ -148,7 +170,7 @@ def check_resolution(recipe: Recipe, gan: Generator, upscaler: Upscaler | None) 
 
 # --- the latent -------------------------------------------------------------------------------
 
-def _random_key(recipe: Recipe, index: int) -> int:
+def random_key(recipe: Recipe, index: int) -> int:
     """The stream index of item ``index``: random head k draws from (seed, k) like `facegen sample`."""
     f = len(recipe.faces)
     return index - f if index >= f else NAMED_STREAM + index
@@ -180,7 +202,7 @@ def apply_parts(models: Models, recipe: Recipe, index: int, z: np.ndarray,
         sl = cfg.part_slices()[models.template.parts.index(name)]
         if ctl.resample:
             # A whole fresh draw from this item's own stream, one stream per part.
-            part_seed = int(np.random.default_rng([recipe.seed, _random_key(recipe, index), 1 + sl.start]).integers(2**31))
+            part_seed = int(np.random.default_rng([recipe.seed, random_key(recipe, index), 1 + sl.start]).integers(2**31))
             z[sl] = sample_latents(models.shape, part_seed, [0])[0][sl]
         elif isinstance(ctl.source, str):
             z[sl] = named[ctl.source][sl]
@@ -227,7 +249,7 @@ def texture_source(recipe: Recipe, index: int) -> tuple[int, int]:
             return face.texture
         if face.base.kind == "seed":
             return face.base.seed, face.base.index
-    return recipe.seed, _random_key(recipe, index)
+    return recipe.seed, random_key(recipe, index)
 
 
 def albedo_srgb8(models: Models, recipe: Recipe, index: int) -> np.ndarray:
@@ -342,10 +364,21 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                                    "retreat_mm": {k: round(float(v), 4) for k, v in head.retreat_mm.items()},
                                    "lip_push_mm": round(float(head.lip_push_mm), 4)}
             lap("interior")
-            normals = head_normals(head, models.head_layout)  # the glTF's and the thumbnail's
+            layout, lods, preview, rest = models.head_layout, models.lods, models.preview, models.interior.neutral
+            hair = hair_setting(recipe)
+            if models.hair is not None and hair is not None:
+                from ..assets.hair import dress_head
+
+                head, materials, morphs, dressed, metrics["hair"] = dress_head(
+                    models.hair, hair, head, materials, morphs, seed=recipe.seed, stream=random_key(recipe, index),
+                    color_source=texture_source(recipe, index))
+                if dressed is not None:
+                    layout, lods, preview, rest = dressed.layout, dressed.lods, dressed.preview, dressed.rest
+                lap("hair")
+            normals = head_normals(head, layout)  # the glTF's and the thumbnail's
             files = write_head_asset(folder, aid, head, png, materials=materials, header_lines=header,
                                      morph_targets=morphs, formats=recipe.formats, normals=normals,
-                                     layout=models.head_layout)
+                                     layout=layout, lods=lods)
         else:
             files = write_asset(folder, aid, template, verts, png, header_lines=header,
                                 morph_targets=models.expressions, formats=recipe.formats,
@@ -359,8 +392,8 @@ def make_item(models: Models, recipe: Recipe, index: int, folder: Path, *, pictu
                 thumb = thumbnail(template, verts, albedo)
             else:
                 assert models.interior is not None  # a head is completed only with the interior model
-                thumb = thumbnail(template, verts, albedo, head, materials, rest=models.interior.neutral,
-                                  normals=normals, preview=models.preview)
+                thumb = thumbnail(template, verts, albedo, head, materials, rest=rest, normals=normals,
+                                  preview=preview)
             body = png_bytes(thumb, PNG_LEVEL)
             (folder / f"{aid}_thumb.png").write_bytes(body)
             files[f"{aid}_thumb.png"] = hashlib.sha256(body).hexdigest()

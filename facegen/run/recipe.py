@@ -7,6 +7,10 @@
     formats: [obj, glb]           # optional: which files each asset gets
     expressions: false            # optional: the kit's 53 ARKit shapes as glTF morph targets
     interior: true                # optional: eyes, teeth, mouth interior (default on the ICT template)
+    lods: 4                       # optional: LOD 0 and LODs at ~50 / 25 / 12 % of the triangles (default 0)
+    hair: {style: random}         # optional: hair cards on complete heads (default: random styles); false: none;
+                                  # style: buzz_cut, short, medium, long_tied, receding, none or random;
+                                  # density: 0.25-2 (cards); grey: 0-1 (default: the albedo parameters')
     textures:                     # optional: albedo maps (default on, 1024 px per UDIM tile)
       enabled: true
       source: gan                 # gan (the texture GAN and upscaler) or procedural (facegen data albedo's maps)
@@ -51,6 +55,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..core.errors import BadInputError, FacegenError
+from ..hair.styles import HairSetting
 from ..io.yamlfile import Located, read_yaml_located
 from ..shape.problem import EditOptions, Handle
 from .limits import (
@@ -73,7 +78,8 @@ OPTION_KEYS = ("iterations", "lr", "w_reg", "scope", "regularize", "solver")
 FORMATS = ("obj", "glb")
 TEXTURE_SOURCES = ("gan", "procedural")
 TOP_KEYS = ("version", "model", "out", "seed", "formats", "expressions", "interior", "textures", "options", "random",
-            "faces")
+            "faces", "lods", "hair")
+MAX_LODS = 4  # facegen.assets.layout.MAX_LODS: LOD 0 and three coarser levels
 
 
 @dataclass(frozen=True)
@@ -152,6 +158,8 @@ class Recipe:
     formats: tuple[str, ...] = FORMATS
     expressions: bool = False
     interior: bool | None = None  # None: on for the ICT template, off for a studio template
+    lods: int = 0  # levels of detail written, LOD 0 included (0 and 1: the full head only)
+    hair: HairSetting | None = None  # None: the default (HAIR_DEFAULT, on complete heads)
 
     @property
     def count(self) -> int:
@@ -330,6 +338,28 @@ def _textures(node: Located) -> Textures:
     return Textures(**kw)
 
 
+def _hair(node: Located) -> HairSetting:
+    from ..hair.styles import MAX_DENSITY, MIN_DENSITY, NONE, RANDOM, STYLE_NAMES
+
+    if isinstance(node.value, bool):
+        return HairSetting() if node.value else HairSetting(NONE)
+    node.mapping(optional=("style", "density", "grey"))
+    kw: dict[str, Any] = {}
+    if "style" in node.value:
+        kw["style"] = node.child("style").choice((*STYLE_NAMES, RANDOM))
+    if "density" in node.value:
+        d = node.child("density")
+        kw["density"] = d.number(minimum=MIN_DENSITY)
+        if kw["density"] > MAX_DENSITY:
+            d.fail(f"must be at most {MAX_DENSITY}, got {kw['density']}")
+    if "grey" in node.value:
+        g = node.child("grey")
+        kw["grey"] = g.number(minimum=0)
+        if kw["grey"] > 1:
+            g.fail(f"must be at most 1, got {kw['grey']}")
+    return HairSetting(**kw)
+
+
 def _texture_source(node: Located) -> tuple[int, int]:
     node.mapping(required=("seed",), optional=("index",))
     seed = node.child("seed").integer(minimum=0, maximum=MAX_SEED)
@@ -367,6 +397,10 @@ def parse_recipe(path, template: Template, *, out: str | Path | None = None, see
         kw["expressions"] = doc.child("expressions").boolean()
     if "interior" in doc.value:
         kw["interior"] = doc.child("interior").boolean()
+    if "lods" in doc.value:
+        kw["lods"] = doc.child("lods").integer(minimum=0, maximum=MAX_LODS)
+    if "hair" in doc.value:
+        kw["hair"] = _hair(doc.child("hair"))
     if "textures" in doc.value:
         kw["textures"] = _textures(doc.child("textures"))
     if "random" in doc.value:
@@ -461,7 +495,7 @@ def _check_distinct(node: Located, handles, template: Template) -> None:
 def _jsonable(x):
     if isinstance(x, BaseFace):
         return x.fingerprint()
-    if isinstance(x, (EditOptions, PartControl, EditStep, Handle, Textures)):
+    if isinstance(x, (EditOptions, PartControl, EditStep, Handle, Textures, HairSetting)):
         return {k: _jsonable(v) for k, v in x.__dict__.items()}
     if isinstance(x, (tuple, list)):
         return [_jsonable(v) for v in x]
@@ -486,11 +520,26 @@ def item_spec(recipe: Recipe, index: int) -> dict:
     else:
         spec = {"random": index - len(recipe.faces), "temperature": recipe.random_temperature,
                 "parts": _jsonable(recipe.random_parts)}
+    if recipe.lods > 1:  # only then: the specs (and resume hashes) of runs without LODs stay as they were
+        common["lods"] = recipe.lods
+    if recipe.hair is None or recipe.hair.style != "none":  # without hair, the specs of earlier runs
+        common["hair"] = "default" if recipe.hair is None else _jsonable(recipe.hair)
     return {"index": index, "face": spec, **common}
 
 
 def spec_hash(spec: dict) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+
+
+# A recipe without `hair` (and `facegen sample` without --hair): random styles drawn per head
+# (docs/recipes.md, Hair); `hair: false` / `--hair none` for bald heads.
+HAIR_DEFAULT: HairSetting | None = HairSetting()
+
+
+def hair_setting(recipe: Recipe) -> HairSetting | None:
+    """The recipe's hair, the default filled in; None when its heads have none."""
+    hair = recipe.hair if recipe.hair is not None else HAIR_DEFAULT
+    return None if hair is None or hair.style == "none" else hair
 
 
 def item_id(recipe: Recipe, index: int) -> str:
@@ -501,7 +550,7 @@ def item_id(recipe: Recipe, index: int) -> str:
 
 def implicit_recipe(*, count: int, seed: int, out, model: str | None = None, temperature: float = 1.0,
                     textures: Textures = Textures(), formats=FORMATS, expressions: bool = False,
-                    interior: bool | None = None) -> Recipe:
+                    interior: bool | None = None, lods: int = 0, hair: HairSetting | None = None) -> Recipe:
     """The recipe `facegen sample --count N --seed S --out DIR` runs, its values in a recipe's bounds."""
     _option(count, "--count", MAX_RANDOM_COUNT)
     _option(seed, "--seed", MAX_SEED)
@@ -510,5 +559,6 @@ def implicit_recipe(*, count: int, seed: int, out, model: str | None = None, tem
     res = textures.resolution
     if res is not None and not 16 <= res <= MAX_RESOLUTION:
         raise BadInputError(f"must be between 16 and {MAX_RESOLUTION}, got {res}", key="--resolution")
+    _option(lods, "--lods", MAX_LODS)
     return Recipe(None, model, Path(out), (), seed, count, temperature, (), textures, tuple(formats), expressions,
-                  interior)
+                  interior, lods, hair)

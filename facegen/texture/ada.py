@@ -104,6 +104,8 @@ def augment(x: torch.Tensor, p: float, generator: torch.Generator | None = None,
     s = torch.where(on, torch.exp2(normal() * cfg.scale_std), torch.ones(n, device=dev))
     if bool(on.any()):
         x = _scale(x, s)
+    if x.shape[1] != 3:  # skin-parameter maps: brightness, contrast and saturation mean nothing there
+        return x
     # Colour.
     b = normal() * cfg.brightness_std * chosen()
     x = x + b[:, None, None, None]

@@ -19,10 +19,19 @@ All functions take atlases as (N, H, 2H, 3) float32 *linear* RGB in [0, 1] unles
   held-out map to its nearest training map; memorization shows as generated maps sitting
   closer than held-out ones (ratio of medians generated / held-out < 1).
 * **Upscaler**: held-out full-size maps are shrunk by the scale as GAN training data is
-  (box filter in linear light), then upscaled by the network and by bicubic interpolation.
+  (box filter in linear light), then upscaled by the network (plus its synthesized detail when
+  it has a detail synthesizer, texture/detail.py) and by bicubic interpolation.
   PSNR on 8-bit sRGB values (peak 255), and the high-frequency energy ratio: mean squared
   value of x - G_sigma(x) with sigma = scale / 2 output pixels (detail the low-resolution
   map cannot hold), output over real.
+* **Full resolution** (:func:`full_res_features`, :func:`full_res_report`): per region (face,
+  lips, eyes, scalp, neck) 13-number descriptors of CIELAB high-pass (x - G_4px(x)) 64 x 64
+  patches at fixed places (energy, radial spectrum, chroma, skewness, kurtosis, anisotropy,
+  pits), their Fréchet distance and KID (cubic-kernel MMD) against the held-out maps', and the
+  mean squared high-pass L* per region as a ratio to the held-out maps'; each beside the
+  real-real floor (as many training maps). KID of the atlas features too (:func:`atlas_kid`).
+* **Gamut** (:func:`facegen.texture.skinparams.gamut_report`): share of cheek and forehead
+  texels farther than ΔE 6 from every colour of the spectral skin model.
 * **Seams**: mean absolute sRGB difference (0-255, averaged over channels) between the two
   sides of every UV seam (both UVs of the same surface point, bilinear), over the mean absolute
   difference between horizontally neighbouring texels inside an island (both centres in an
@@ -32,13 +41,14 @@ All functions take atlases as (N, H, 2H, 3) float32 *linear* RGB in [0, 1] unles
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import linalg
 
 from . import atlas as atlas_mod
+from .masks import RegionMasks, check_mask_size, region_masks  # noqa: F401 (RegionMasks re-exported)
+from .pixels import high_frequency_energy  # noqa: F401 (re-exported)
 from .regions import RegionGeometry, region_geometry
 from .skin import ita_degrees, linear_rgb_to_lab, linear_to_srgb
 from .surface import texel_surface
@@ -49,48 +59,6 @@ if TYPE_CHECKING:
 REGIONS = ("forehead", "cheeks", "lips", "scalp")
 GRID = (4, 8)
 ITA_BINS = np.arange(-90.0, 91.0, 10.0)
-
-
-@dataclass(frozen=True)
-class RegionMasks:
-    """(H, W) bool masks of each region at one atlas size (texel centres inside the islands)."""
-
-    tile_px: int
-    masks: dict
-    inside: np.ndarray
-
-
-@functools.lru_cache(maxsize=4)
-def region_masks(template: Template, tile_px: int) -> RegionMasks:
-    """Forehead (its part), cheeks (within 18 mm of the cheek centres, off the lips and nose),
-    lips (inside the outer lip contour, outside the inner one), scalp (off the face, above the
-    ears' top), from the procedural model's per-vertex geometry. Kept per (template, size)."""
-    surf = texel_surface(template, int(tile_px), 0)
-    g = region_geometry(template)
-    ch = {n: surf.channels[:, k] for k, n in enumerate(RegionGeometry.CHANNELS)}
-    y = surf.tm.positions[:, 1]
-    inside = surf.tm.inside
-    sel = {
-        "forehead": (ch["forehead"] > 0.5) & (ch["brow_dy"] > 8.0),
-        "cheeks": (ch["cheek_d"] < 18.0) & (ch["lip_sd"] > 4.0) & (ch["nose"] < 0.3) & (ch["eye_d"] > 6.0),
-        "lips": (ch["lip_sd"] < -0.5) & (ch["lip_inner_d"] > 1.0),
-        "scalp": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y > g.ear_top_y + 10.0),
-    }
-    h, w = surf.tm.shape
-    masks = {}
-    for name, m in sel.items():
-        img = np.zeros(h * w, bool)
-        img[surf.tm.index[m & inside]] = True
-        masks[name] = img.reshape(h, w)
-    inside_img = np.zeros(h * w, bool)
-    inside_img[surf.tm.index[inside]] = True
-    return RegionMasks(int(tile_px), masks, inside_img.reshape(h, w))
-
-
-def _resize_masks(masks: RegionMasks, h: int) -> RegionMasks:
-    if masks.tile_px == h:
-        return masks
-    raise ValueError(f"masks are for {masks.tile_px} px tiles, images are {h} px")
 
 
 def region_lab(images: np.ndarray, masks: RegionMasks) -> np.ndarray:
@@ -127,7 +95,7 @@ def atlas_features(images: np.ndarray, masks: RegionMasks) -> np.ndarray:
     """(N, 116) features of atlases (N, H, 2H, 3) linear RGB (see the module docstring)."""
     images = np.asarray(images, dtype=np.float32)
     n, h, w, _ = images.shape
-    masks = _resize_masks(masks, h)
+    masks = check_mask_size(masks, h)
     gh, gw = GRID
     lab = linear_rgb_to_lab(images.reshape(-1, 3)).reshape(n, h, w, 3)
     cells = lab[:, : h - h % gh, : w - w % gw].reshape(n, gh, h // gh, gw, w // gw, 3).mean((2, 4)).reshape(n, -1)
@@ -202,26 +170,32 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else float(10 * np.log10(255.0 ** 2 / mse))
 
 
-def high_frequency_energy(x: np.ndarray, scale: int) -> float:
-    """Mean squared x - G_sigma(x), sigma = scale / 2 px, of an (H, W, 3) sRGB-encoded image."""
-    from scipy import ndimage
-
-    low = ndimage.gaussian_filter(np.asarray(x, np.float64), sigma=(scale / 2, scale / 2, 0), mode="nearest")
-    return float(((x - low) ** 2).mean())
-
-
-def upscaler_report(net, hr_images_srgb: list[np.ndarray]) -> dict:
-    """hr_images_srgb: full-size (H, W, 3) sRGB-encoded float maps in [0, 1]."""
+def upscaler_report(net, hr_images_srgb: list[np.ndarray], template: Template | None = None) -> dict:
+    """hr_images_srgb: full-size (H, W, 3) sRGB-encoded float maps in [0, 1]. With ``template``, a
+    detail synthesizer gets each map's hair opacity fitted from the shrunk map (at 64 px tiles,
+    as a skin-parameter generator gives it), else its training mean."""
     import torch
 
     from .upscaler import atlas_downscale, bicubic_up, upscale_tiled
 
     s = net.cfg.scale
     rows = []
-    for hr in hr_images_srgb:
+    for j, hr in enumerate(hr_images_srgb):
         t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1), dtype=np.float32))[None]
         low = atlas_downscale(t, s)
-        sr = upscale_tiled(net.eval(), low).clamp(0, 1)[0].permute(1, 2, 0).numpy()
+        with torch.no_grad():
+            sr = net.upscale(low) if hasattr(net, "upscale") else upscale_tiled(net.eval(), low)
+            sr = sr.clamp(0, 1)[0].permute(1, 2, 0).numpy()
+        if getattr(net, "detail", None) is not None:  # the whole x8 stage: prediction + synthesized detail
+            hair = None
+            if template is not None:
+                from .pixels import downsample_atlas
+                from .skin import srgb_to_linear
+                from .skinparams import fit_params
+
+                lin = srgb_to_linear(np.asarray(hr, np.float64)).astype(np.float32)
+                hair = (fit_params(downsample_atlas(lin, max(16, hr.shape[0] // 16)), template)[2] + 1) * 0.5
+            sr = net.detail.synthesize(sr, 0, j, hair)
         bi = bicubic_up(low, s).clamp(0, 1)[0].permute(1, 2, 0).numpy()
         e_hr = high_frequency_energy(hr, s)
         rows.append((psnr(sr, hr), psnr(bi, hr), high_frequency_energy(sr, s) / e_hr,
@@ -308,5 +282,149 @@ def texture_report(template: Template, generated: np.ndarray, train: np.ndarray,
         "seams": seam_report(template, generated if generated_full is None else generated_full),
     }
     if upscaler is not None and heldout_full_srgb:
-        report["upscaler"] = upscaler_report(upscaler, heldout_full_srgb)
+        report["upscaler"] = upscaler_report(upscaler, heldout_full_srgb, template)
     return report
+
+
+# --------------------------------------------------------------------------------------------
+# Full resolution: high-pass patches and high-frequency energy per region (issue 20)
+
+FULL_REGIONS = ("face", "lips", "eyes", "scalp", "neck")
+PATCH = 64
+HP_SIGMA = 4.0  # px at 1024 per tile: the detail a x8 stage adds (scale / 2, as the upscaler measure)
+
+
+@functools.lru_cache(maxsize=2)
+def full_region_masks(template: Template, tile_px: int) -> dict:
+    """(H, W) bool masks of FULL_REGIONS at ``tile_px``: face (forehead and cheeks skin, also
+    nose, chin and the rest of the face part off lips and eyes), lips (vermilion), eyes (the
+    lids, within 12 mm of the lid contour), scalp (above the ears' top, off the face), neck
+    (below the jaw line, off the face and ears)."""
+    surf = texel_surface(template, int(tile_px), 0)
+    g = region_geometry(template)
+    ch = {n: surf.channels[:, k] for k, n in enumerate(RegionGeometry.CHANNELS)}
+    y = surf.tm.positions[:, 1]
+    inside = surf.tm.inside
+    sel = {
+        "face": (ch["face"] > 0.7) & (ch["lip_sd"] > 3.0) & (ch["eye_d"] > 12.0) & (ch["brow_dh"] > 8.0),
+        "lips": (ch["lip_sd"] < -0.5) & (ch["lip_inner_d"] > 1.0),
+        "eyes": (ch["eye_d"] < 12.0) & (ch["eye_d"] > 0.8),
+        "scalp": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y > g.ear_top_y + 10.0),
+        "neck": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y < g.chin_y - 15.0),
+    }
+    h, w = surf.tm.shape
+    out = {}
+    for name, m in sel.items():
+        img = np.zeros(h * w, bool)
+        img[surf.tm.index[m & inside]] = True
+        out[name] = img.reshape(h, w)
+    return out
+
+
+@functools.lru_cache(maxsize=2)
+def patch_corners(template: Template, tile_px: int, patch: int = PATCH, per_region: int = 12) -> dict:
+    """Top-left corners (K, 2) of up to ``per_region`` patches per region, the same in every map:
+    on a stride-patch/2 grid, patches at least 70 % inside the region, spread evenly over them."""
+    masks = full_region_masks(template, tile_px)
+    out = {}
+    for name, m in masks.items():
+        c = np.pad(np.cumsum(np.cumsum(m, 0), 1), ((1, 0), (1, 0)))
+        rows = np.arange(0, m.shape[0] - patch + 1, patch // 2)
+        cols = np.arange(0, m.shape[1] - patch + 1, patch // 2)
+        r, q = np.meshgrid(rows, cols, indexing="ij")
+        r, q = r.ravel(), q.ravel()
+        share = (c[r + patch, q + patch] - c[r, q + patch] - c[r + patch, q] + c[r, q]) / patch ** 2
+        ok = np.flatnonzero(share >= 0.7)
+        if len(ok) == 0:  # small regions at low resolution: the best-covered patches
+            ok = np.argsort(-share)[:per_region]
+        pick = ok[np.linspace(0, len(ok) - 1, min(per_region, len(ok))).astype(np.int64)]
+        out[name] = np.stack([r[pick], q[pick]], 1)
+    return out
+
+
+def _high_pass_lab(image: np.ndarray, sigma: float) -> np.ndarray:
+    """(H, W, 3) CIELAB high-pass (x - G_sigma(x)) of a linear-RGB atlas."""
+    from scipy import ndimage
+
+    lab = linear_rgb_to_lab(np.asarray(image, np.float32).reshape(-1, 3)).reshape(image.shape).astype(np.float32)
+    return lab - ndimage.gaussian_filter(lab, sigma=(sigma, sigma, 0), mode="nearest")
+
+
+_BANDS = np.array([2.0, 4.0, 8.0, 16.0, 32.0])  # cycles per patch, band edges (log-spaced)
+
+
+def patch_descriptor(hp: np.ndarray) -> np.ndarray:
+    """13 numbers for a high-pass CIELAB patch (P, P, 3): log energy of L*; L* power in 4
+    radial bands; log std of a*, b*; skewness and kurtosis of L*; gradient anisotropy
+    (horizontal vs vertical, diagonal); the share of dark outliers (pits: L* < -3 std)."""
+    p = hp.shape[0]
+    lum = hp[..., 0].astype(np.float64)
+    e = lum.var() + 1e-6
+    win = np.hanning(p)[:, None] * np.hanning(p)[None]
+    spec = np.abs(np.fft.fft2((lum - lum.mean()) * win)) ** 2
+    f = np.hypot(*np.meshgrid(np.fft.fftfreq(p) * p, np.fft.fftfreq(p) * p, indexing="ij"))
+    bands = [np.log10(spec[(f >= a) & (f < b)].mean() / spec.mean() + 1e-9) for a, b in zip(_BANDS[:-1], _BANDS[1:])]
+    z = (lum - lum.mean()) / np.sqrt(e)
+    gx, gy = np.diff(lum, axis=1)[:-1], np.diff(lum, axis=0)[:, :-1]
+    ex, ey = (gx ** 2).mean(), (gy ** 2).mean()
+    d1, d2 = ((gx + gy) ** 2).mean(), ((gx - gy) ** 2).mean()
+    return np.array([np.log10(e), *bands, 0.5 * np.log10(hp[..., 1].var() + 1e-6), 0.5 * np.log10(hp[..., 2].var() + 1e-6),
+                     (z ** 3).mean(), np.log10((z ** 4).mean()), (ex - ey) / (ex + ey + 1e-9),
+                     (d1 - d2) / (d1 + d2 + 1e-9), (z < -3).mean() * 100])
+
+
+def full_res_features(images, template: Template, sigma: float = HP_SIGMA) -> dict:
+    """Per-region patch descriptors and high-frequency energies of full-size atlases (iterable of
+    (H, 2H, 3) linear RGB): {"patches": {region: (N * K, 13)}, "hf": {region: (N,)} mean squared
+    high-pass L* in the region}."""
+    patches = {r: [] for r in FULL_REGIONS}
+    hf = {r: [] for r in FULL_REGIONS}
+    masks = corners = None
+    for img in images:
+        if masks is None:
+            masks = full_region_masks(template, img.shape[0])
+            corners = patch_corners(template, img.shape[0])
+        hp = _high_pass_lab(img, sigma)
+        for r in FULL_REGIONS:
+            hf[r].append(float((hp[..., 0][masks[r]] ** 2).mean()))
+            patches[r] += [patch_descriptor(hp[a: a + PATCH, b: b + PATCH]) for a, b in corners[r]]
+    return {"patches": {r: np.array(v) for r, v in patches.items()}, "hf": {r: np.array(v) for r, v in hf.items()}}
+
+
+def kid(a: np.ndarray, b: np.ndarray) -> float:
+    """Kernel inception distance (unbiased MMD², cubic polynomial kernel (x.y / d + 1)^3) of two
+    feature sets (N, D), (M, D), in whatever feature space they are given."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    d = a.shape[1]
+    kaa, kbb, kab = ((a @ a.T) / d + 1) ** 3, ((b @ b.T) / d + 1) ** 3, ((a @ b.T) / d + 1) ** 3
+    n, m = len(a), len(b)
+    return float((kaa.sum() - np.trace(kaa)) / (n * (n - 1)) + (kbb.sum() - np.trace(kbb)) / (m * (m - 1))
+                 - 2 * kab.mean())
+
+
+def _standardize(ref: np.ndarray, *xs):
+    mu, sd = ref.mean(0), ref.std(0) + 1e-6
+    return [(x - mu) / sd for x in xs]
+
+
+def full_res_report(gen: dict, train: dict, held: dict) -> dict:
+    """Patch Fréchet / KID per region and HF energy ratios per region, with the real-real floor
+    (training maps vs held-out), from :func:`full_res_features` of each set. Descriptors are
+    standardized by the held-out maps' statistics (so every dimension weighs alike)."""
+    out = {"patch_frechet": {}, "patch_kid": {}, "hf_ratio": {}, "hf_ratio_floor": {}}
+    for r in FULL_REGIONS:
+        h, g, t = held["patches"][r], gen["patches"][r], train["patches"][r]
+        hs, gs, ts = _standardize(h, h, g, t)
+        out["patch_frechet"][r] = {"generated": frechet_distance(gs, hs), "floor": frechet_distance(ts, hs)}
+        out["patch_kid"][r] = {"generated": kid(gs, hs), "floor": kid(ts, hs)}
+        e_h = float(held["hf"][r].mean())
+        out["hf_ratio"][r] = float(gen["hf"][r].mean()) / e_h
+        out["hf_ratio_floor"][r] = float(train["hf"][r].mean()) / e_h
+    out["patches_per_region"] = {r: int(len(gen["patches"][r])) for r in FULL_REGIONS}
+    return out
+
+
+def atlas_kid(gen_f: np.ndarray, held_f: np.ndarray, train_f: np.ndarray) -> dict:
+    """KID of the 116-d atlas features (standardized by the held-out maps'), generated and floor."""
+    hs, gs, ts = _standardize(held_f, held_f, gen_f, train_f)
+    return {"generated_vs_heldout": kid(gs, hs), "floor_train_vs_heldout": kid(ts, hs)}

@@ -66,6 +66,10 @@ class GanConfig:
                       in the weights as ``base``), to the synthesis output: the network learns
                       how a map differs from the average atlas, whose layout (lips, brows,
                       hairline) it then has from the first step instead of after ~10^5 images
+    output:           "rgb" (sRGB images in [-1, 1]) or "skin-params": the 10 channels of
+                      :mod:`facegen.texture.skinparams`, which its decoder turns into colour
+    channels:         image channels (3 for "rgb", 10 for "skin-params")
+    decode_scale:     "skin-params": the colour atlas is decoded at this multiple of the size
     """
 
     height: int = 128
@@ -79,8 +83,19 @@ class GanConfig:
     mapping_lr_mul: float = 0.01
     mbstd_group: int = 4
     mean_base: bool = False
+    output: str = "rgb"
+    channels: int = 3
+    decode_scale: int = 1
 
     def __post_init__(self):
+        if self.output not in ("rgb", "skin-params"):
+            raise BadInputError(f"expected output 'rgb' or 'skin-params', got {self.output!r}", key="output")
+        want = 3 if self.output == "rgb" else 10
+        if self.channels != want:
+            raise BadInputError(f"output {self.output!r} has {want} channels, got {self.channels}", key="channels")
+        if self.decode_scale < 1 or (self.output == "rgb" and self.decode_scale != 1):
+            raise BadInputError(f"decode_scale must be 1 for rgb and >= 1 otherwise, got {self.decode_scale}",
+                                key="decode_scale")
         if self.width % self.height or self.width < self.height:
             raise BadInputError(f"width {self.width} must be a multiple of height {self.height}", key="width")
         k = math.log2(self.height / self.base_h) if self.height >= self.base_h else -1
@@ -89,6 +104,11 @@ class GanConfig:
         for name in ("z_dim", "w_dim", "mapping_layers", "channel_base", "channel_max", "mbstd_group"):
             if getattr(self, name) < 1:
                 raise BadInputError(f"must be at least 1, got {getattr(self, name)}", key=name)
+
+    @property
+    def out_height(self) -> int:
+        """Height of the colour atlas the model gives (after decoding skin parameters)."""
+        return self.height * self.decode_scale
 
     @property
     def aspect(self) -> int:
@@ -103,7 +123,8 @@ class GanConfig:
             h *= 2
         return out
 
-    def channels(self, h: int) -> int:
+    def channels_at(self, h: int) -> int:
+        """Feature channels of the blocks at height h."""
         return max(1, min(self.channel_max, self.channel_base // h))
 
     def to_json(self) -> dict:
@@ -241,17 +262,19 @@ class SynthesisLayer(nn.Module):
 
 
 class ToRGB(nn.Module):
-    def __init__(self, in_ch: int, w_dim: int):
+    """Modulated 1 x 1 to the output channels (RGB, or the skin-parameter channels)."""
+
+    def __init__(self, in_ch: int, w_dim: int, channels: int = 3):
         super().__init__()
-        self.conv = ModulatedConv(in_ch, 3, 1, w_dim, demodulate=False)
-        self.bias = nn.Parameter(torch.zeros(3))
+        self.conv = ModulatedConv(in_ch, channels, 1, w_dim, demodulate=False)
+        self.bias = nn.Parameter(torch.zeros(channels))
 
     def forward(self, x, w):
         return self.conv(x, w) + self.bias[None, :, None, None]
 
 
 class SynthesisBlock(nn.Module):
-    def __init__(self, in_ch: int, out_ch: int, w_dim: int, size: tuple[int, int], first: bool):
+    def __init__(self, in_ch: int, out_ch: int, w_dim: int, size: tuple[int, int], first: bool, channels: int = 3):
         super().__init__()
         self.first = first
         if first:
@@ -260,7 +283,7 @@ class SynthesisBlock(nn.Module):
         else:
             self.conv0 = SynthesisLayer(in_ch, out_ch, w_dim, size, up=True)
         self.conv1 = SynthesisLayer(out_ch, out_ch, w_dim, size)
-        self.torgb = ToRGB(out_ch, w_dim)
+        self.torgb = ToRGB(out_ch, w_dim, channels)
         self.num_conv = 1 if first else 2
 
     def forward(self, x, img, ws, noises):
@@ -292,20 +315,38 @@ class Generator(nn.Module):
         self.cfg = cfg
         blocks, in_ch = [], 0
         for j, h in enumerate(cfg.block_heights):
-            out_ch = cfg.channels(h)
-            blocks.append(SynthesisBlock(in_ch, out_ch, cfg.w_dim, (h, h * cfg.aspect), first=(j == 0)))
+            out_ch = cfg.channels_at(h)
+            blocks.append(SynthesisBlock(in_ch, out_ch, cfg.w_dim, (h, h * cfg.aspect), first=(j == 0),
+                                         channels=cfg.channels))
             in_ch = out_ch
         self.blocks = nn.ModuleList(blocks)
         # w indices: block 0 uses [0, 1]; block j >= 1 uses [2j - 1, 2j, 2j + 1] (to-RGB shares the next conv's w).
         self.num_ws = 2 * len(blocks)
         self.mapping = MappingNetwork(cfg, self.num_ws)
         if cfg.mean_base:
-            self.register_buffer("base", torch.zeros(1, 3, cfg.height, cfg.width))
+            self.register_buffer("base", torch.zeros(1, cfg.channels, cfg.height, cfg.width))
             # Start from the mean map itself: the to-RGB weights begin at zero (they get gradients
             # from the first step), else the untrained synthesis' saturated colours swamp the base.
             with torch.no_grad():
                 for b in self.blocks:
                     b.torgb.conv.weight.zero_()
+        if cfg.output == "skin-params":
+            # The islands' texels (1) at the generator's size, set from the template when training
+            # starts: the per-map channels are averaged over them when decoding.
+            self.register_buffer("inside", torch.ones(cfg.height, cfg.width))
+            # Per-texel bound of the decoded residual (skinparams.residual_bound of the training
+            # maps, set by training; RESIDUAL, no bound, until then).
+            self.register_buffer("residual_bound", torch.full((cfg.height, cfg.width), 0.1))
+
+    def decode(self, x: torch.Tensor) -> torch.Tensor:
+        """Generator output -> sRGB-encoded colour (N, 3, out_height, out_width) in [-1, 1]."""
+        if self.cfg.output == "rgb":
+            return x
+        from .skinparams import decode, linear_to_srgb_torch
+
+        h = self.cfg.out_height
+        lin = decode(x, self.inside > 0.5, (h, h * self.cfg.aspect), self.residual_bound)
+        return linear_to_srgb_torch(lin) * 2 - 1
 
     def noise_shapes(self) -> list[tuple[int, int]]:
         """(H, W) of each noise input, in layer order."""
@@ -361,9 +402,9 @@ class Discriminator(nn.Module):
         super().__init__()
         self.cfg = cfg
         heights = cfg.block_heights[::-1]  # height ... base_h
-        self.fromrgb = EqConv(3, cfg.channels(heights[0]), 1)
-        self.blocks = nn.ModuleList(DBlock(cfg.channels(h), cfg.channels(h // 2)) for h in heights[:-1])
-        c = cfg.channels(cfg.base_h)
+        self.fromrgb = EqConv(cfg.channels, cfg.channels_at(heights[0]), 1)
+        self.blocks = nn.ModuleList(DBlock(cfg.channels_at(h), cfg.channels_at(h // 2)) for h in heights[:-1])
+        c = cfg.channels_at(cfg.base_h)
         self.conv = EqConv(c + 1, c, 3)
         self.fc = EqLinear(c * cfg.base_h * cfg.base_h * cfg.aspect, c, activation=True)
         self.out = EqLinear(c, 1)
@@ -380,8 +421,8 @@ class Discriminator(nn.Module):
 
     def forward(self, img):
         cfg = self.cfg
-        if img.ndim != 4 or tuple(img.shape[1:]) != (3, cfg.height, cfg.width):
-            raise ValueError(f"expected images (N, 3, {cfg.height}, {cfg.width}), got {tuple(img.shape)}")
+        if img.ndim != 4 or tuple(img.shape[1:]) != (cfg.channels, cfg.height, cfg.width):
+            raise ValueError(f"expected images (N, {cfg.channels}, {cfg.height}, {cfg.width}), got {tuple(img.shape)}")
         x = self.fromrgb(img.contiguous(memory_format=torch.channels_last))
         for b in self.blocks:
             x = b(x)

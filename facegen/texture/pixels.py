@@ -1,4 +1,4 @@
-"""Atlas pixels: 8-bit sRGB encoding, and shrinking a map in linear light."""
+"""Atlas pixels: 8-bit sRGB encoding, shrinking a map in linear light, high-frequency energy."""
 
 from __future__ import annotations
 
@@ -36,3 +36,11 @@ def downsample_atlas(image: np.ndarray, tile_px: int) -> np.ndarray:
     t = torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))[None]
     t = F.interpolate(t, size=(tile_px, 2 * tile_px), mode="bilinear", antialias=True, align_corners=False)
     return t[0].numpy().transpose(1, 2, 0).clip(0, 1)
+
+
+def high_frequency_energy(x: np.ndarray, scale: int) -> float:
+    """Mean squared x - G_sigma(x), sigma = scale / 2 px, of an (H, W, 3) sRGB-encoded image."""
+    from scipy import ndimage
+
+    low = ndimage.gaussian_filter(np.asarray(x, np.float64), sigma=(scale / 2, scale / 2, 0), mode="nearest")
+    return float(((x - low) ** 2).mean())

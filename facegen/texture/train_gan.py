@@ -214,6 +214,9 @@ def restore(out: Path, arch: GanConfig, cfg: GanTrainConfig) -> _State:
                             path=out / trainstate.STATE_JSON, key=f"train.{key}")
     s = build_state(arch, cfg)
     for name, module in (("G", s.G), ("D", s.D), ("G_ema", s.G_ema)):
+        for k, v in module.state_dict().items():  # runs saved before the residual bound existed
+            if k == "residual_bound" and f"{name}/{k}" not in tensors:
+                tensors[f"{name}/{k}"] = v
         trainstate.load_module(name, module, tensors, out / trainstate.STATE_TENSORS)
     trainstate.load_optimizer("opt_g", s.opt_g, tensors, meta["opt_g"])
     trainstate.load_optimizer("opt_d", s.opt_d, tensors, meta["opt_d"])
@@ -224,11 +227,14 @@ def restore(out: Path, arch: GanConfig, cfg: GanTrainConfig) -> _State:
 
 
 def write_grid(out: Path, s: _State, cfg: GanTrainConfig, reals: np.ndarray) -> Path:
-    """Fixed-latent samples of the EMA generator above a row of training images."""
+    """Fixed-latent samples of the EMA generator above a row of training images (decoded to
+    colour for a skin-parameter generator)."""
     n = cfg.grid_count
     z, noise = item_inputs(s.G_ema, cfg.seed, range(n))
     with torch.no_grad():
-        fake = runs.to_uint8(s.G_ema(z, noise=noise))
+        fake = runs.to_uint8(s.G_ema.decode(s.G_ema(z, noise=noise)))
+        if s.G_ema.cfg.output != "rgb":
+            reals = runs.to_uint8(s.G_ema.decode(torch.from_numpy(np.array(reals[: min(n, 4)]))))
     cols = min(n, 4)
     grid = runs.image_grid(np.concatenate([np.asarray(reals[:cols]), fake]), cols)
     path = out / "samples" / f"step_{s.step:07d}.png"
@@ -237,17 +243,29 @@ def write_grid(out: Path, s: _State, cfg: GanTrainConfig, reals: np.ndarray) -> 
 
 
 def train_texture_gan(data, out, arch: GanConfig = GanConfig(), cfg: GanTrainConfig = GanTrainConfig(), *,
-                      resume: bool = False, progress: bool = True) -> dict:
+                      resume: bool = False, progress: bool = True, template=None) -> dict:
     """Train on an albedo set (its ``train_<height>.npy`` stack, or shrunk PNGs) into run folder ``out``.
 
-    Returns the last log record (step, kimg, losses, augment_p, r_t).
+    A "skin-params" generator trains on the set's maps fitted per texel to skin parameters
+    (:func:`facegen.texture.skinparams.skin_param_stack`, which needs ``template``); the
+    discriminator sees parameter maps. Returns the last log record (step, kimg, losses, augment_p, r_t).
     """
     from tqdm import tqdm
 
     dataset = load_albedo_set(data)
     if arch.width != 2 * arch.height:
         raise BadInputError(f"an atlas GAN needs width = 2 x height, got {arch.width}x{arch.height}", key="gan.width")
-    images = dataset.stack(arch.height)  # (N, H, 2H, 3) uint8
+    params = arch.output == "skin-params"
+    if params:
+        if template is None:
+            raise BadInputError("a skin-parameter generator needs the template to fit the maps", key="template")
+        from .masks import region_masks
+        from .skinparams import skin_param_stack
+
+        images = np.array(skin_param_stack(dataset, arch.height, template, progress=progress))  # in memory
+        inside = torch.from_numpy(region_masks(template, arch.height).inside.astype(np.float32))
+    else:
+        images = dataset.stack(arch.height)  # (N, H, 2H, 3) uint8
     if len(images) < 2:
         raise BadInputError("needs at least 2 maps", path=dataset.path)
     out = runs.ensure_dir(out)
@@ -256,9 +274,18 @@ def train_texture_gan(data, out, arch: GanConfig = GanConfig(), cfg: GanTrainCon
     else:
         s = build_state(arch, cfg)
         if arch.mean_base:  # the average atlas, in the networks' range; restored with the weights on --resume
-            mean = runs.to_model_range(images).mean(0, keepdim=True)
+            mean = torch.from_numpy(images.mean(0, keepdims=True)) if params else runs.to_model_range(images).mean(0, keepdim=True)
             for g in (s.G, s.G_ema):
                 g.base.copy_(mean)
+        if params:
+            for g in (s.G, s.G_ema):
+                g.inside.copy_(inside)
+    if params:  # a function of the data: set on every start, a resumed older run included
+        from .skinparams import residual_bound
+
+        bound = torch.from_numpy(residual_bound(images))
+        for g in (s.G, s.G_ema):
+            g.residual_bound.copy_(bound)
     total = math.inf if cfg.kimg is None else cfg.kimg * 1000
     bar = tqdm(total=None if cfg.kimg is None else int(total), initial=min(s.nimg, int(total)) if cfg.kimg else s.nimg,
                unit="img", desc="texture GAN", disable=not progress)
@@ -273,7 +300,7 @@ def train_texture_gan(data, out, arch: GanConfig = GanConfig(), cfg: GanTrainCon
         if cfg.max_minutes is not None and runs.minutes_since(start, time.time()) >= cfg.max_minutes:
             break
         idx = torch.randint(0, n_data, (cfg.batch_size,), generator=s.gen).numpy()
-        real = runs.to_model_range(images[np.sort(idx)])
+        real = torch.from_numpy(images[np.sort(idx)]) if params else runs.to_model_range(images[np.sort(idx)])
         rec = d_step(s, real, cfg)
         rec.update(g_step(s, cfg))
         s.step += 1

@@ -130,6 +130,7 @@ class Upscaler(nn.Module):
     # Recorded by facegen.texture.sample.load_upscaler on a loaded model.
     source: Path
     model_config: dict
+    detail = None  # the detail synthesizer stored with it (facegen.texture.detail.DetailModel), if any
 
     def __init__(self, cfg: UpscalerConfig = UpscalerConfig()):
         super().__init__()

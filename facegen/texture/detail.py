@@ -1,0 +1,396 @@
+"""A learned detail synthesizer for the x8 stage: seeded, region-aware fine detail whose
+statistics are fitted to the training maps (issue 20, "detail that is synthesized, not predicted").
+
+The x8 upscaler predicts what can be predicted from a 256 x 128 atlas (edges, the layout's lip,
+eyelid and brow lines); the pores, freckles, stubble, brow hairs and lip furrows that a
+full-size map holds lie below that resolution and differ from map to map, so no network can
+predict them (benchmarks/upscale_bound.py). This stage *draws* them instead:
+
+    out = upscaled + sum_b A_b(texel) * n_b(texel)
+
+* ``n_b``: band ``b`` (difference-of-Gaussian filters at sigma 0 / 1 / 2 / 4 output px) of one
+  non-Gaussian noise field ``q(f)``: ``f`` is white noise shaped to the training detail's mean
+  spectrum, ``q`` a monotone lookup (65 quantiles) onto the distribution of the training maps'
+  normalized detail, so the pits are dark and heavy-tailed as pores are, and the bands are
+  coherent (a pit shows in all of them, as in the real maps: independent bands gave 0.6 of the
+  real energy). Read from periodic tiles stored in the weights; each item gets its own tile
+  and offset, drawn from (seed, index) only;
+* ``A_b``: per band, an amplitude at every texel of a 256 x 128 grid, upsampled, times a colour
+  (3,) per band: ``sqrt(alpha + beta * hair) * colour_b``, with alpha and beta fitted per texel by
+  least squares over the training maps to the channel-mean energy of (real map - base) in that
+  band (base: the upscaler, or bicubic + the layout map), ``colour_b`` the band's RMS per channel
+  over the channel mean (one colour per band keeps the full-size work to 3 maps), and
+  ``hair`` the hair opacity of the map (skin-parameter maps' channel 2; its training mean when
+  the map has none). Every texel of the layout thus gets the detail energy its region has in
+  the training maps (lips their furrows, brows their hairs, scalp and beard their stubble),
+  and more of the hair-like part where a map has hair.
+
+Fitted by :func:`fit_detail` in a few CPU minutes (no gradient descent) and stored with the
+upscaler it completes (:func:`attach_detail`: tensors ``detail.*`` in its weights file, the
+configuration under ``detail`` in its config.json), so the x8 stage is one model folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..core.errors import BadInputError
+
+BAND_SIGMAS = (0.0, 1.0, 2.0, 4.0)  # band b is G_{s_b} - G_{s_{b+1}} (s = 0: the image itself)
+N_BANDS = len(BAND_SIGMAS) - 1
+QUANTILES = np.linspace(0.0, 1.0, 65)
+_STREAM = 0x5D37A11  # the detail's own random stream of an item (independent of z and the GAN noise)
+
+
+@dataclass(frozen=True)
+class DetailConfig:
+    """grid: (h, w) of the amplitude maps; tile: noise tile size; variants: tiles per band;
+    scale: output px per grid px (1024-px tiles over a 128-px grid: 8)."""
+
+    grid: tuple[int, int] = (128, 256)
+    scale: int = 8
+    tile: int = 256
+    variants: int = 4
+
+    def __post_init__(self):
+        object.__setattr__(self, "grid", tuple(int(v) for v in self.grid))
+        if self.scale < 1 or self.tile < 16 or self.variants < 1 or min(self.grid) < 1:
+            raise BadInputError("expected scale >= 1, tile >= 16, variants >= 1", key="detail")
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["grid"] = list(self.grid)
+        return d
+
+
+def _gauss_ft(n: int, sigma: float) -> np.ndarray:
+    f = np.fft.fftfreq(n)
+    return np.exp(-2 * (np.pi * sigma * f) ** 2)
+
+
+def band_tiles(cfg: DetailConfig, band_energy: np.ndarray, tile_q: np.ndarray | None, real_q: np.ndarray | None,
+               seed: int = 0) -> np.ndarray:
+    """(bands, variants, tile, tile) float32 periodic noise tiles, each band unit variance.
+
+    White noise shaped by the bands' mean energies ``band_energy`` (B,), mapped through the
+    quantile lookup tile_q -> real_q (both (Q,), None: kept Gaussian), then split into bands.
+    """
+    rng = np.random.default_rng([seed, 7])
+    t = cfg.tile
+    out = np.zeros((N_BANDS, cfg.variants, t, t), np.float32)
+    g = [_gauss_ft(t, s)[:, None] * _gauss_ft(t, s)[None] for s in BAND_SIGMAS]
+    shape = sum(np.sqrt(band_energy[b]) * (g[b] - g[b + 1]) for b in range(N_BANDS))
+    for v in range(cfg.variants):
+        f = np.real(np.fft.ifft2(np.fft.fft2(rng.standard_normal((t, t))) * shape))
+        f /= f.std()
+        if tile_q is not None:
+            f = np.interp(f, tile_q, real_q)
+        w = np.fft.fft2(f)
+        for b in range(N_BANDS):
+            x = np.real(np.fft.ifft2(w * (g[b] - g[b + 1])))
+            out[b, v] = x / x.std()
+    return out
+
+
+def _band_split(x: np.ndarray) -> list[np.ndarray]:
+    """The 3 DoG bands of an image (H, W, C) (float32), the same filters as the noise tiles."""
+    from scipy import ndimage
+
+    levels = [x] + [ndimage.gaussian_filter(x, sigma=(s, s, 0), mode="nearest") for s in BAND_SIGMAS[1:]]
+    return [levels[b] - levels[b + 1] for b in range(N_BANDS)]
+
+
+class DetailModel:
+    """The fitted synthesizer (see the module docstring)."""
+
+    source: Path | None = None
+    calibration = 1.0  # the energy gain _calibrate applied (a record)
+
+    def __init__(self, cfg: DetailConfig, tiles: np.ndarray, alpha: np.ndarray, beta: np.ndarray, colour: np.ndarray,
+                 quantiles: np.ndarray, mean_hair: float, layout_index: np.ndarray | None = None,
+                 layout_values: np.ndarray | None = None):
+        self.cfg = cfg
+        self.tiles = np.asarray(tiles, np.float32)            # (B, V, T, T)
+        self.alpha = np.asarray(alpha, np.float32)            # (B, h, w) channel-mean energy at hair 0
+        self.beta = np.asarray(beta, np.float32)              # (B, h, w) energy per unit hair
+        self.colour = np.asarray(colour, np.float32)          # (B, 3) per-channel RMS / channel-mean RMS
+        self.quantiles = np.asarray(quantiles, np.float32)    # (Q,) the normalized real detail (a record)
+        self.mean_hair = float(mean_hair)
+        # bicubic base only: the training maps' mean detail at the texels where it is largest
+        self.layout_index = None if layout_index is None else np.asarray(layout_index, np.int64)
+        self.layout_values = None if layout_values is None else np.asarray(layout_values, np.float32)
+
+    def tensors(self) -> dict:
+        return {"tiles": torch.from_numpy(self.tiles).half(), "alpha": torch.from_numpy(self.alpha),
+                "beta": torch.from_numpy(self.beta), "colour": torch.from_numpy(self.colour), "quantiles": torch.from_numpy(self.quantiles),
+                "mean_hair": torch.tensor([self.mean_hair], dtype=torch.float32),
+                **({} if self.layout_index is None else {
+                    "layout_index": torch.from_numpy(self.layout_index.astype(np.int32)),
+                    "layout_values": torch.from_numpy(self.layout_values).half()})}
+
+    @classmethod
+    def from_tensors(cls, cfg: DetailConfig, t: dict, path=None) -> DetailModel:
+        want = {"tiles": (N_BANDS, cfg.variants, cfg.tile, cfg.tile), "alpha": (N_BANDS, *cfg.grid),
+                "beta": (N_BANDS, *cfg.grid), "colour": (N_BANDS, 3), "quantiles": (len(QUANTILES),), "mean_hair": (1,)}
+        for k, shape in want.items():
+            if k not in t or tuple(t[k].shape) != shape:
+                got = tuple(t[k].shape) if k in t else None
+                raise BadInputError(f"tensor {k} is {got}, config.json implies {shape}", path=path, key=k)
+        layout = (t["layout_index"].numpy(), t["layout_values"].float().numpy()) if "layout_index" in t else (None, None)
+        return cls(cfg, t["tiles"].float().numpy(), t["alpha"].numpy(), t["beta"].numpy(), t["colour"].numpy(),
+                   t["quantiles"].numpy(),
+                   float(t["mean_hair"][0]), *layout)
+
+    def amplitude(self, hair: np.ndarray | None, size: tuple[int, int]) -> torch.Tensor:
+        """(B, H, W) float32 amplitudes at the output size for a hair map (h, w) (or None: the mean)."""
+        if hair is None:
+            h = torch.tensor(self.mean_hair, dtype=torch.float32)
+        else:
+            h = torch.from_numpy(np.asarray(hair, np.float32))[None, None]
+            if tuple(h.shape[2:]) != self.cfg.grid:
+                h = F.interpolate(h, size=self.cfg.grid, mode="bilinear", align_corners=False)
+        energy = (torch.from_numpy(self.alpha) + torch.from_numpy(self.beta) * h).clamp(min=0)
+        return F.interpolate(energy.sqrt().reshape(1, N_BANDS, *self.cfg.grid), size=size, mode="bilinear",
+                             align_corners=False)[0]
+
+    def noise(self, seed: int, index: int, size: tuple[int, int]) -> np.ndarray:
+        """(B, H, W) float32 detail noise of item ``index`` of ``seed``, from (seed, index) only:
+        one tile variant, offset and mirror for all bands (they are bands of one field)."""
+        rng = np.random.default_rng([int(seed), int(index), _STREAM])
+        t = self.cfg.tile
+        v = int(rng.integers(self.cfg.variants))
+        dy, dx = (int(o) for o in rng.integers(0, t, 2))
+        flip = bool(rng.integers(2))
+        rows = (np.arange(size[0]) + dy) % t
+        cols = (np.arange(size[1]) + dx) % t
+        if flip:
+            cols = (t - 1) - cols
+        return self.tiles[:, v][:, rows[:, None], cols[None, :]]
+
+    def synthesize(self, image_srgb: np.ndarray, seed: int, index: int, hair: np.ndarray | None = None) -> np.ndarray:
+        """Add item (seed, index)'s detail to an upscaled sRGB-encoded atlas (H, W, 3) in [0, 1]."""
+        size = tuple(image_srgb.shape[:2])
+        if size != (self.cfg.grid[0] * self.cfg.scale, self.cfg.grid[1] * self.cfg.scale):
+            raise BadInputError(f"the detail model is for {self.cfg.grid[1] * self.cfg.scale}x"
+                                f"{self.cfg.grid[0] * self.cfg.scale} atlases, got {size[1]}x{size[0]}", key="size")
+        amp = self.amplitude(hair, size)
+        n = torch.from_numpy(self.noise(seed, index, size))
+        d = (amp * n).reshape(N_BANDS, -1)
+        detail = (torch.from_numpy(self.colour).t() @ d).reshape(3, *size)  # (3, H, W)
+        out = torch.from_numpy(np.ascontiguousarray(image_srgb, np.float32)) + detail.permute(1, 2, 0)
+        return out.clamp_(0.0, 1.0).numpy()
+
+
+def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray | None = None, seed: int = 0,
+               scale: int = 8, layout_fraction: float = 0.08, progress: bool = True) -> DetailModel:
+    """Fit a :class:`DetailModel` to the first ``maps`` full-size maps of an albedo set.
+
+    ``upscaler`` None: the base is bicubic upsampling plus the layout map (the maps' mean of
+    real - bicubic at the ``layout_fraction`` of texels where it is largest, measured in a first
+    pass over the same maps), and the synthesized detail models what is left.
+
+    ``hair_maps``: (N, h', w') hair opacities in [0, 1] of those maps (e.g. skin-parameter fits),
+    resampled to the grid; None fits alpha alone (beta 0).
+    """
+    from tqdm import tqdm
+
+    from .threads import single_thread
+    from .upscaler import atlas_downscale, bicubic_up, upscale_tiled
+
+    s = scale if upscaler is None else upscaler.cfg.scale
+    n = min(maps, len(dataset))
+    if n < 2:
+        raise BadInputError("needs at least 2 full-size maps", path=dataset.path)
+    full = dataset.tile_px
+    cfg = DetailConfig(grid=(full // s, 2 * full // s), scale=s)
+    e_sum = np.zeros((N_BANDS, *cfg.grid))
+    eh_sum, h_sum, hh_sum = np.zeros_like(e_sum), np.zeros(cfg.grid), np.zeros(cfg.grid)
+    ch_energy = np.zeros((N_BANDS, 3))
+    samples = []
+    hair_grids: list = []  # each map's hair opacity on the grid, for the energy calibration
+    rng = np.random.default_rng([seed, 11])
+    layout, layout_index, layout_values = None, None, None
+    if upscaler is None:
+        layout_index, layout_values = _layout_map(dataset, n, s, layout_fraction, progress)
+        layout = np.zeros((full * 2 * full, 3), np.float32)
+        layout[layout_index] = layout_values
+        layout = layout.reshape(full, 2 * full, 3)
+    for j in tqdm(range(n), desc="fitting detail", unit="map", disable=not progress):
+        hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
+        t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
+        with torch.no_grad(), single_thread():
+            low = atlas_downscale(t, s)
+            base = bicubic_up(low, s) if upscaler is None else upscale_tiled(upscaler, low, tile=256)
+            up = base.clamp(0, 1)[0].permute(1, 2, 0).numpy()
+        if layout is not None:
+            up = up + layout
+        bands = _band_split(hr - up)
+        e3 = np.stack([(b ** 2).reshape(cfg.grid[0], s, cfg.grid[1], s, 3).mean((1, 3)).transpose(2, 0, 1)
+                       for b in bands])  # (B, 3, h, w)
+        ch_energy += e3.mean((2, 3))
+        e = e3.mean(1)  # (B, h, w)
+        h = np.zeros(cfg.grid)
+        if hair_maps is not None:
+            hm = torch.from_numpy(np.asarray(hair_maps[j], np.float32))[None, None]
+            h = F.interpolate(hm, size=cfg.grid, mode="bilinear", align_corners=False)[0, 0].numpy().astype(np.float64)
+        hair_grids.append(None if hair_maps is None else h)
+        e_sum += e
+        eh_sum += e * h
+        h_sum += h
+        hh_sum += h * h
+        # the normalized broadband luminance detail at a sample of texels, for the quantile lookup
+        pick = rng.integers(0, hr.shape[0] * hr.shape[1], 20000)
+        lum = sum(bands).mean(2).ravel()[pick]
+        amp = np.sqrt(np.maximum(e.sum(0), 1e-12)).repeat(s, 0).repeat(s, 1).ravel()[pick]
+        samples.append(lum / amp)
+    mean_e, mean_h = e_sum / n, h_sum / n
+    var_h = hh_sum / n - mean_h ** 2
+    cov = eh_sum / n - mean_e * mean_h
+    beta = np.where(var_h > 1e-3, cov / np.maximum(var_h, 1e-3), 0.0)
+    alpha = mean_e - beta * mean_h
+    z = np.concatenate(samples)
+    real_q = np.quantile(z / np.sqrt((z ** 2).mean()), QUANTILES)
+    gauss_q = np.quantile(np.random.default_rng([seed, 12]).standard_normal(200000), QUANTILES)
+    band_energy = mean_e.mean((1, 2))
+    colour = np.sqrt(ch_energy / np.maximum(ch_energy.mean(1, keepdims=True), 1e-20))
+    tiles = band_tiles(cfg, band_energy, gauss_q, real_q, seed)
+    model = DetailModel(cfg, tiles, alpha, beta, colour, real_q, float(mean_h.mean()), layout_index, layout_values)
+    _calibrate(model, dataset, n, s, upscaler, layout, hair_grids)
+    return model
+
+
+def _calibrate(model: DetailModel, dataset, n: int, s: int, upscaler, layout, hair_grids: list) -> None:
+    """Scale the amplitudes so that, over the n fitted maps, the mean per-map ratio of the output's
+    high-frequency energy (the evaluation's measure, x - G_{s/2}(x)) to the real map's is 1.
+
+    Per band the energy is right by construction; what the bands' sum misses is the real maps'
+    coherence between bands beyond the noise's (pits span all three). The ratio is linear in
+    the gain: (base + g * synth) / real, so one pass finds it."""
+    from .pixels import high_frequency_energy
+    from .upscaler import atlas_downscale, bicubic_up, upscale_tiled
+
+    base_r, syn_r = [], []
+    for j in range(n):
+        hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
+        t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
+        with torch.no_grad():
+            low = atlas_downscale(t, s)
+            base = bicubic_up(low, s) if upscaler is None else upscale_tiled(upscaler, low, tile=256)
+            up = base.clamp(0, 1)[0].permute(1, 2, 0).numpy()
+        if layout is not None:
+            up = np.clip(up + layout, 0, 1)
+        real, e_base = high_frequency_energy(hr, s), high_frequency_energy(up, s)
+        e_syn = high_frequency_energy(model.synthesize(up, 0, 10_000 + j, hair_grids[j]), s)
+        base_r.append(e_base / real)
+        syn_r.append((e_syn - e_base) / real)
+    if sum(syn_r) > 1e-12:
+        gain = max((n - sum(base_r)) / sum(syn_r), 0.0)
+        model.alpha *= gain
+        model.beta *= gain
+        model.calibration = float(gain)
+
+
+def _layout_map(dataset, n: int, s: int, fraction: float, progress: bool):
+    """(flat index (K,), sRGB values (K, 3)) of the mean of real - bicubic(shrunk) over n maps,
+    at the ``fraction`` of texels where its magnitude is largest."""
+    from tqdm import tqdm
+
+    from .upscaler import atlas_downscale, bicubic_up
+
+    acc = None
+    for j in tqdm(range(n), desc="layout detail", unit="map", disable=not progress):
+        hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
+        t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
+        with torch.no_grad():
+            bi = bicubic_up(atlas_downscale(t, s), s).clamp(0, 1)[0].permute(1, 2, 0).numpy()
+        acc = hr - bi if acc is None else acc + (hr - bi)
+    mean = (acc / n).reshape(-1, 3)
+    k = max(1, int(round(fraction * len(mean))))
+    index = np.sort(np.argpartition(-(mean ** 2).sum(1), k - 1)[:k])
+    return index, mean[index]
+
+
+class BicubicDetail:
+    """The x8 stage with no network: bicubic upsampling, the layout map and synthesized detail
+    (a DetailModel fitted with ``upscaler=None``). Stands in for an Upscaler in sampling."""
+
+    source: Path | None = None
+    model_config: dict
+
+    def __init__(self, detail: DetailModel):
+        if detail.layout_index is None:
+            raise BadInputError("this detail model was fitted on an upscaler's output, not on bicubic", key="detail")
+        self.detail = detail
+        self.cfg = _ScaleOnly(detail.cfg.scale)
+        h, w = detail.cfg.grid[0] * detail.cfg.scale, detail.cfg.grid[1] * detail.cfg.scale
+        layout = torch.zeros(h * w, 3)
+        layout[torch.from_numpy(detail.layout_index)] = torch.from_numpy(detail.layout_values)
+        self.layout = layout.reshape(h, w, 3).permute(2, 0, 1)[None]
+
+    def upscale(self, x: torch.Tensor) -> torch.Tensor:
+        """(1, 3, h, w) sRGB in [0, 1] -> (1, 3, 8h, 8w): bicubic + the layout map (no detail yet)."""
+        from .upscaler import bicubic_up
+
+        y = bicubic_up(x, self.cfg.scale)
+        if tuple(y.shape[2:]) != tuple(self.layout.shape[2:]):
+            raise BadInputError(f"the layout map is for {self.layout.shape[3]}x{self.layout.shape[2]} atlases, got "
+                                f"{y.shape[3]}x{y.shape[2]}", key="size")
+        return y + self.layout
+
+
+@dataclass(frozen=True)
+class _ScaleOnly:
+    scale: int
+
+
+PREFIX = "detail."
+
+
+def attach_detail(upscaler_folder: str | os.PathLike, model: DetailModel, out: str | os.PathLike,
+                  extra: dict | None = None) -> Path:
+    """Write a texture-upscaler model folder ``out``: the upscaler of ``upscaler_folder`` with the
+    detail synthesizer stored beside it (tensors ``detail.*`` in the same weights file, its
+    config under ``detail``), so the x8 stage is one model: predict, then synthesize."""
+    from ..io.checkpoint import save_checkpoint
+    from ..io.modelstore import read_model
+
+    folder, config, weights = read_model(upscaler_folder, "texture-upscaler")
+    state = {k: v for k, v in weights.items() if not k.startswith(PREFIX)}
+    state.update({PREFIX + k: v for k, v in model.tensors().items()})
+    config = {k: v for k, v in config.items() if k not in ("detail", "detail_fit")}
+    config["detail"] = model.cfg.to_json()
+    config["detail_fit"] = {"upscaler": str(folder), **(extra or {})}
+    save_checkpoint(out, state, config)
+    return Path(out)
+
+
+def save_bicubic_detail(model: DetailModel, out: str | os.PathLike, extra: dict | None = None) -> Path:
+    """Write a texture-upscaler folder whose x8 stage is bicubic + layout map + synthesized detail."""
+    from ..io.checkpoint import save_checkpoint
+
+    config = {"kind": "texture-upscaler", "upscaler": {"network": "none", "scale": model.cfg.scale},
+              "detail": model.cfg.to_json(), "detail_fit": {"base": "bicubic", **(extra or {})}}
+    save_checkpoint(out, {PREFIX + k: v for k, v in model.tensors().items()}, config)
+    return Path(out)
+
+
+def split_detail(config: dict, weights: dict, folder: Path) -> tuple[dict, DetailModel | None]:
+    """Upscaler weights without the ``detail.*`` tensors, and the detail model if the folder has one."""
+    own = {k: v for k, v in weights.items() if not k.startswith(PREFIX)}
+    if "detail" not in config:
+        return own, None
+    try:
+        cfg = DetailConfig(**config["detail"])
+    except TypeError as e:
+        raise BadInputError(f"bad detail configuration ({e})", path=folder / "config.json", key="detail") from None
+    t = {k[len(PREFIX):]: v for k, v in weights.items() if k.startswith(PREFIX)}
+    model = DetailModel.from_tensors(cfg, t, folder / "weights.safetensors")
+    model.source = folder
+    return own, model

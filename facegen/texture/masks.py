@@ -1,0 +1,59 @@
+"""Region masks of an atlas (forehead, cheeks, lips, scalp) from the procedural model's
+per-vertex geometry, shared by the evaluation (evaluate.py) and the skin-parameter fitting
+(skinparams.py)."""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .regions import RegionGeometry, region_geometry
+from .surface import texel_surface
+
+if TYPE_CHECKING:
+    from ..template import Template
+
+
+@dataclass(frozen=True)
+class RegionMasks:
+    """(H, W) bool masks of each region at one atlas size (texel centres inside the islands)."""
+
+    tile_px: int
+    masks: dict
+    inside: np.ndarray
+
+
+@functools.lru_cache(maxsize=4)
+def region_masks(template: Template, tile_px: int) -> RegionMasks:
+    """Forehead (its part), cheeks (within 18 mm of the cheek centres, off the lips and nose),
+    lips (inside the outer lip contour, outside the inner one), scalp (off the face, above the
+    ears' top), from the procedural model's per-vertex geometry. Kept per (template, size)."""
+    surf = texel_surface(template, int(tile_px), 0)
+    g = region_geometry(template)
+    ch = {n: surf.channels[:, k] for k, n in enumerate(RegionGeometry.CHANNELS)}
+    y = surf.tm.positions[:, 1]
+    inside = surf.tm.inside
+    sel = {
+        "forehead": (ch["forehead"] > 0.5) & (ch["brow_dy"] > 8.0),
+        "cheeks": (ch["cheek_d"] < 18.0) & (ch["lip_sd"] > 4.0) & (ch["nose"] < 0.3) & (ch["eye_d"] > 6.0),
+        "lips": (ch["lip_sd"] < -0.5) & (ch["lip_inner_d"] > 1.0),
+        "scalp": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y > g.ear_top_y + 10.0),
+    }
+    h, w = surf.tm.shape
+    masks = {}
+    for name, m in sel.items():
+        img = np.zeros(h * w, bool)
+        img[surf.tm.index[m & inside]] = True
+        masks[name] = img.reshape(h, w)
+    inside_img = np.zeros(h * w, bool)
+    inside_img[surf.tm.index[inside]] = True
+    return RegionMasks(int(tile_px), masks, inside_img.reshape(h, w))
+
+
+def check_mask_size(masks: RegionMasks, h: int) -> RegionMasks:
+    if masks.tile_px == h:
+        return masks
+    raise ValueError(f"masks are for {masks.tile_px} px tiles, images are {h} px")

@@ -1,0 +1,79 @@
+"""The x8 stage's detail synthesizer (texture/detail.py): fitted statistics, seeded items,
+stored with (or instead of) the upscaler network, byte identity through sampling."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from facegen.core.errors import BadInputError
+from facegen.texture.albedoset import load_albedo_set
+from facegen.texture.detail import BicubicDetail, attach_detail, fit_detail, save_bicubic_detail
+from facegen.texture.evaluate import high_frequency_energy
+from facegen.texture.sample import load_texture_gan, load_upscaler, sample_encoded
+from facegen.texture.upscaler import atlas_downscale, bicubic_up
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_texture_cli import run, save_tiny_upscaler  # noqa: E402
+from test_texture_gan import fake_albedo_set, save_tiny_gan  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def noisy_set(tmp_path_factory):
+    """Maps of a flat colour plus fine white noise: all their detail is below a x8 shrink."""
+    return load_albedo_set(fake_albedo_set(tmp_path_factory.mktemp("d") / "set", count=6, tile_px=128))
+
+
+def shrink_up(hr):
+    t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
+    return bicubic_up(atlas_downscale(t, 8), 8).clamp(0, 1)[0].permute(1, 2, 0).numpy()
+
+
+def test_synthesized_detail_has_the_training_maps_energy_and_bicubic_has_none(noisy_set):
+    model = fit_detail(noisy_set, None, maps=5, progress=False)
+    hr = noisy_set.image(5, linear=False).astype(np.float32) / 255.0  # not fitted on
+    base = shrink_up(hr)
+    e = high_frequency_energy(hr, 8)
+    assert high_frequency_energy(base, 8) / e < 0.2
+    out = BicubicDetail(model).detail.synthesize(base, 0, 0)
+    assert 0.7 < high_frequency_energy(out, 8) / e < 1.4
+
+
+def test_detail_depends_only_on_seed_and_index(noisy_set):
+    model = fit_detail(noisy_set, None, maps=3, progress=False)
+    base = np.full((128, 256, 3), 0.5, np.float32)
+    a, b = model.synthesize(base, 4, 2), model.synthesize(base, 4, 2)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, model.synthesize(base, 4, 3))
+    assert not np.array_equal(a, model.synthesize(base, 5, 2))
+    with pytest.raises(BadInputError) as e:
+        model.synthesize(np.zeros((64, 128, 3), np.float32), 0, 0)
+    assert e.value.key == "size"
+
+
+def test_detail_stage_folders_load_and_sample_byte_identically(noisy_set, tmp_path):
+    gan = save_tiny_gan(tmp_path / "gan")  # 16 x 32 -> x8 = 128 x 256, the set's size
+    model = fit_detail(noisy_set, None, maps=3, progress=False)
+    save_bicubic_detail(model, tmp_path / "bic")
+    stage = load_upscaler(tmp_path / "bic")
+    assert isinstance(stage, BicubicDetail) and stage.cfg.scale == 8
+    G = load_texture_gan(gan)
+    x = sample_encoded(G, 3, 1, upscaler=stage)
+    assert x.shape == (3, 128, 256, 3)
+    assert np.array_equal(sample_encoded(G, 1, 1, start=2, upscaler=stage)[0], x[2])
+    plain = sample_encoded(G, 1, 1, upscaler=stage, detail=False)[0]
+    assert high_frequency_energy(x[0], 8) > 5 * high_frequency_energy(plain, 8)
+    # with a network: the detail is stored beside its weights, in the same folder
+    net_up = save_tiny_upscaler(tmp_path / "up")  # x2: a 32 x 64 output
+    small = load_albedo_set(fake_albedo_set(tmp_path / "small", count=3, tile_px=16))
+    with_net = fit_detail(small, load_upscaler(net_up), maps=3, progress=False)
+    attach_detail(net_up, with_net, tmp_path / "up+d")
+    loaded = load_upscaler(tmp_path / "up+d")
+    assert loaded.detail is not None and load_upscaler(net_up).detail is None
+    r = run("texture", "sample", "--count", 2, "--seed", 3, "--out", tmp_path / "s", "--model", gan,
+            "--upscaler", tmp_path / "bic")
+    assert r.exit_code == 0, r.output
