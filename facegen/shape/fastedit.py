@@ -43,7 +43,7 @@ import torch
 from torch.nn import functional as F
 
 from ..core.errors import BadInputError
-from .localedit import Base, LocalPlan, LocalProblem, solve_local
+from .localedit import Base, LocalPlan, LocalProblem, irls_step, solve_local
 from .problem import EditOptions, EditResult, edit_result, edited_parts, free_mask, handle_weights, resolve_handles
 
 if TYPE_CHECKING:
@@ -550,7 +550,7 @@ class FastEditor:
         shift = torch.zeros(dec.n_verts * 3)
         shift[rows_h] = problem.hoff.reshape(-1)
         reg = problem.reg_w.reshape(-1)
-        eye = torch.eye(n, dtype=torch.float64)
+        eye = np.eye(n)
         wj = torch.empty(n, dec.n_verts * 3)
         clock = time.perf_counter
         t_fwd = t_step = 0.0
@@ -570,23 +570,8 @@ class FastEditor:
             return float(val)
 
         def sub_problem(res, jac_t, mu):
-            """IRLS on the linearized smoothed loss: majorize each sqrt(s^2 + eps^2) by a
-            quadratic at the current step d, solve the n x n normal equations, repeat."""
-            d = torch.zeros(n)
-            for _ in range(inner):
-                rd = torch.addmv(res, jac_t.t(), d)
-                if problem.regularize:
-                    c = reg / torch.sqrt(rd * rd + eps * eps)
-                else:
-                    c = torch.zeros_like(rd)
-                hn = torch.sqrt(rd[rows_h].view(n_h, 3).pow(2).sum(1) + eps * eps)
-                c[rows_h] = (problem.hw / hn).repeat_interleave(3)
-                torch.mul(jac_t, c, out=wj)
-                a = (wj @ jac_t.t()).double()
-                b = (wj @ res).double()
-                scale = float(torch.diagonal(a).mean())
-                d = (-torch.linalg.solve(a + (mu * scale) * eye, b)).float()
-            return d
+            return irls_step(res, jac_t, mu, reg=reg, rows_h=rows_h, hw=problem.hw, regularize=problem.regularize,
+                             eps=eps, inner=inner, wj=wj, eye=eye)
 
         p = p0.clone()
         t0 = clock()

@@ -316,6 +316,31 @@ class LocalProblem:
         return float(val)
 
 
+def irls_step(res, jac_t, mu, *, reg, rows_h, hw, regularize, eps, inner, wj, eye) -> torch.Tensor:
+    """One Levenberg-Marquardt step on the linearized smoothed eq. 2.7, by iteratively reweighted
+    least squares: majorize each sqrt(s^2 + eps^2) by a quadratic at the current step d, solve
+    the n x n normal equations (damped by mu), repeat ``inner`` times. res (R,) residuals, jac_t
+    (n, R) their Jacobian transposed, reg (R,) the regularizer's weights, rows_h the handles'
+    rows, hw their weights; wj (n, R) scratch; eye (n, n) float64. Shared by both LM solvers."""
+    n, n_h = len(jac_t), len(hw)
+    d = torch.zeros(n)
+    for _ in range(inner):
+        rd = torch.addmv(res, jac_t.t(), d)
+        c = reg / torch.sqrt(rd * rd + eps * eps) if regularize else torch.zeros_like(rd)
+        if n_h:
+            hn = torch.sqrt(rd[rows_h].view(n_h, 3).pow(2).sum(1) + eps * eps)
+            c[rows_h] = (hw / hn).repeat_interleave(3)
+        torch.mul(jac_t, c, out=wj)
+        a = (wj @ jac_t.t()).numpy().astype(np.float64)
+        b = (wj @ res).numpy().astype(np.float64)
+        scale = float(np.diagonal(a).mean())
+        if not scale > 0:
+            return torch.zeros(n)
+        # n x n in float64; numpy's solve: torch's costs more in overhead than in arithmetic here
+        d = torch.from_numpy(-np.linalg.solve(a + (mu * scale) * eye, b)).float()
+    return d
+
+
 def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterations: int = 10,
                 eps: float = 0.05, inner: int = 3, tol: float = 1e-4, prune: float = 1e-2,
                 refresh: tuple[int, ...] = (), jacobian_every: bool = False, jac0: torch.Tensor | None = None,
@@ -372,32 +397,12 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
     inv[idx] = torch.arange(len(idx))
     rows_h = inv[problem.rows_h]
     reg = problem.reg[idx]
-    hw3 = problem.hw.repeat_interleave(3)
     jac = jac0[:, idx].contiguous()  # a copy: the Broyden updates leave jac0 as it is
     wj = torch.empty(n, len(idx))
 
     def sub_problem(res_s, jac_t, mu):
-        """IRLS on the linearized smoothed loss: majorize each sqrt(s^2 + eps^2) by a
-        quadratic at the current step d, solve the n x n normal equations, repeat."""
-        d = torch.zeros(n)
-        for _ in range(inner):
-            rd = torch.addmv(res_s, jac_t.t(), d)
-            if problem.regularize:
-                c = reg / torch.sqrt(rd * rd + eps * eps)
-            else:
-                c = torch.zeros_like(rd)
-            if problem.n_h:
-                hn = torch.sqrt(rd[rows_h].view(problem.n_h, 3).pow(2).sum(1) + eps * eps)
-                c[rows_h] = hw3 / hn.repeat_interleave(3)
-            torch.mul(jac_t, c, out=wj)
-            a = (wj @ jac_t.t()).numpy().astype(np.float64)
-            b = (wj @ res_s).numpy().astype(np.float64)
-            scale = float(np.diagonal(a).mean())
-            if not scale > 0:
-                return torch.zeros(n)
-            # n x n in float64; numpy's solve: torch's costs more in overhead than in arithmetic here
-            d = torch.from_numpy(-np.linalg.solve(a + (mu * scale) * eye, b)).float()
-        return d
+        return irls_step(res_s, jac_t, mu, reg=reg, rows_h=rows_h, hw=problem.hw, regularize=problem.regularize,
+                         eps=eps, inner=inner, wj=wj, eye=eye)
 
     dp = torch.zeros(n)
     state = None
