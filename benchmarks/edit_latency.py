@@ -17,7 +17,11 @@ latent; only the handles' part's sub-latent moves. Variants, run interleaved in 
 - ``local_chain``: the three cases as one ``edit_sequence`` (each edit from the last result,
   earlier handles pinned) on that second editor, emptied before each chain, timed per edit:
   each edit after the first starts from the previous result's activations (no full pass), its
-  Jacobian is computed.
+  Jacobian is computed;
+- ``local_drag_chain``: per case, one handle dragged three times (a third of the displacement
+  each), each release an edit of the last result with the earlier handles pinned, as an artist
+  drags in ``facegen studio``: the first face's Jacobian is cached, each later face starts from
+  the one carried along the chain (``Base.carried``). Timed per edit.
 Times are of the whole edit call (face, handles, optimization, final face, metrics). Reported
 per variant: median / 95th percentile / min ms, the median's ratio to the reference's, the
 solver's breakdown (median ms: full decoder pass for the face, Jacobian passes, other passes,
@@ -110,6 +114,19 @@ def main() -> None:
         finally:
             model._fast_editor = warm
 
+    def drag_chain(h):
+        """One handle dragged three times, each release an edit from the last result (earlier
+        handles pinned): the face's own Jacobian is cached (untimed edit first), the later faces
+        start from the one carried along the chain."""
+        cold.clear_bases()
+        model._fast_editor, warm = cold, model._fast_editor
+        try:
+            edit(model, template, z, h, replace(options, solver="local"))  # the face as in a drag: cached
+            step = [replace(x, displacement=tuple(v / 3.0 for v in x.displacement)) for x in h]
+            return edit_sequence(model, template, z, [step] * 3, replace(options, solver="local"))
+        finally:
+            model._fast_editor = warm
+
     variants = {name: (lambda h, s=name: edit(model, template, z, h, replace(options, solver=s)))
                 for name in ("reference", "adam", "lm", "local")}
     variants["local_new_face"] = new_face
@@ -123,8 +140,9 @@ def main() -> None:
         for fn in variants.values():
             fn(h)
     chain()
+    drag_chain(handles[CASES[0][0]])
 
-    times = {name: [] for name in [*variants, "local_chain"]}
+    times = {name: [] for name in [*variants, "local_chain", "local_drag_chain"]}
     breakdown = {name: {k: [] for k in BREAKDOWN} for name in times if name != "reference"}
     last = {}
     load_before = os.getloadavg()
@@ -145,6 +163,10 @@ def main() -> None:
             for case, r in zip(handles, chain()):
                 times["local_chain"].append(r.seconds * 1e3)
                 last[("local_chain", case)] = r
+            for case, h in handles.items():
+                for r in drag_chain(h):
+                    times["local_drag_chain"].append(r.seconds * 1e3)
+                last[("local_drag_chain", case)] = r
             # the per-edit breakdown of a chain is not kept (edit_sequence makes three calls)
     load_after = os.getloadavg()
 
@@ -156,7 +178,7 @@ def main() -> None:
         cases[case] = {}
         for name in times:
             r = last[(name, case)]
-            base = face0 if name != "local_chain" else None
+            base = face0 if name not in ("local_chain", "local_drag_chain") else None
             entry = {
                 "residual_mm": round(r.residual, 4),
                 "delta_in_mm": round(r.delta_in, 4),
@@ -189,7 +211,7 @@ def main() -> None:
         "supports": plan_sizes,
         "results": {name: summary(t, ref_median) for name, t in times.items()},
         "breakdown_median_ms": {name: {k.replace("_s", "_ms"): round(statistics.median(v), 2) for k, v in parts.items() if v}
-                                for name, parts in breakdown.items() if name != "local_chain"},
+                                for name, parts in breakdown.items() if "chain" not in name},
         "cases": cases,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

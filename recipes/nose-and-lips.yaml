@@ -2,8 +2,8 @@
 # Run: facegen edit recipes/nose-and-lips.yaml        Schema: docs/editing.md
 version: 1
 out: ../out/nose-and-lips          # relative to this file
-options:                           # defaults for every edit (the thesis's: Adam, lr 0.1, 50 iterations, w_reg 3)
-  iterations: 50
+options:                           # defaults for every edit (docs/editing.md; `solver: adam` for the thesis's optimizer)
+  w_reg: 3
 faces:
   - name: head-3
     base: {seed: 3}                # face 0 of `facegen sample --seed 3`

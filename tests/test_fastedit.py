@@ -9,7 +9,7 @@ from synthetic import tiny_trained_model
 
 from facegen.core.errors import BadInputError
 from facegen.shape.edit import EditOptions, Handle, edit
-from facegen.shape.fastedit import FastEditor
+from facegen.shape.fastedit import INSIDE_WEIGHT, OUTSIDE_WEIGHT, FastEditor
 
 
 @pytest.fixture(scope="module")
@@ -112,11 +112,11 @@ def test_adam_reproduces_the_reference_edit(tiny, scope, regularize):
     model, template, editor = tiny
     z = _latent(model, 4) * 0.5
     handles = [Handle(_top_vertex(template), displacement=(1.0, 2.0, 3.0), symmetric=True)]
-    options = EditOptions(iterations=50, scope=scope, regularize=regularize)
+    options = EditOptions(iterations=50, scope=scope, regularize=regularize, solver="adam")
     ref = edit(model, template, z, handles, replace(options, solver="reference"))
     fast = editor.edit(template, z, handles, options)
-    default = edit(model, template, z, handles, options)  # the library's default is the fast Adam
-    np.testing.assert_array_equal(default.z, fast.z)
+    library = edit(model, template, z, handles, options)  # edit() runs "adam" on the fast decoder
+    np.testing.assert_array_equal(library.z, fast.z)
     assert fast.parts == ref.parts and fast.vertices.tolist() == ref.vertices.tolist()
     np.testing.assert_allclose(fast.z, ref.z, atol=2e-4)
     np.testing.assert_allclose(fast.losses, ref.losses, rtol=1e-4, atol=1e-5)
@@ -217,12 +217,19 @@ def block_grid():
     return model, template, FastEditor(model)
 
 
-def _loss(result, face0, w_reg=3.0):
-    """Eq. 2.7 exactly (the handles' mean distance + w_reg * mean |change| elsewhere), mm."""
+def _loss(result, face0, w_reg=3.0, template=None, inside=1.0, outside=1.0):
+    """Eq. 2.7 exactly (the handles' mean distance + w_reg * mean |change| elsewhere), mm; with
+    ``template``, its L1 term weighted ``inside`` / ``outside`` the edited parts (what the
+    ``local`` solver minimizes by default)."""
     others = np.ones(len(face0), bool)
     others[result.vertices] = False
+    weight = np.ones(len(face0))
+    if template is not None:
+        in_part = np.isin(template.part_ids, [template.parts.index(p) for p in result.parts])
+        weight = np.where(in_part, inside, outside)
+    change = np.abs(result.verts - face0).sum(1) * weight
     return (np.linalg.norm(result.verts[result.vertices] - result.targets, axis=1).mean()
-            + w_reg * np.abs(result.verts[others] - face0[others]).mean())
+            + w_reg * change[others].sum() / (3 * others.sum()))
 
 
 def test_supports_are_partial_and_the_restricted_decoder_is_exact(block_grid):
@@ -282,21 +289,31 @@ def test_local_solver_reaches_adams_loss_and_moves_only_its_sub_latent(which, re
         # w_reg 1: with 3 the random grid model's z0 is already a minimum for these handles
         options = EditOptions(w_reg=1.0)
         adam = editor.edit(template, z, handles, replace(options, solver="adam"))
-        editor.clear_bases()
-        local = editor.edit(template, z, handles, replace(options, solver="local"))
         face0 = editor.decoder.decode(torch.as_tensor(z)).numpy()
-        assert _loss(local, face0, 1.0) <= _loss(adam, face0, 1.0) * 1.02
+        # eq. 2.7 itself (part weights 1): at most 2 % above Adam's loss
+        editor.clear_bases()
+        plain = editor.edit(template, z, handles, replace(options, solver="local"), inside_weight=1.0,
+                            outside_weight=1.0)
+        assert _loss(plain, face0, 1.0) <= _loss(adam, face0, 1.0) * 1.02
         # the tiny model cannot reach these targets (residual ~0.8 of ~2.2 mm): the loss trades
         # a little of the residual for the regularizer
-        assert local.residual <= adam.residual * 1.2 + 1e-3
+        assert plain.residual <= adam.residual * 1.2 + 1e-3
+        assert plain.losses[-1] == pytest.approx(_loss(plain, face0, 1.0), rel=1e-4, abs=1e-5)
+        # the default, part-weighted: its own loss falls step by step (how it compares with
+        # Adam on the real model's edits: benchmarks/edit_quality.py, docs/editing.md)
+        editor.clear_bases()
+        local = editor.edit(template, z, handles, replace(options, solver="local"))
+        weighted = _loss(local, face0, 1.0, template, INSIDE_WEIGHT, OUTSIDE_WEIGHT)
         assert local.losses == sorted(local.losses, reverse=True)
-        assert local.losses[-1] == pytest.approx(_loss(local, face0, 1.0), rel=1e-4, abs=1e-5)
+        assert local.losses[-1] == pytest.approx(weighted, rel=1e-4, abs=1e-5)
         sl = model.config.part_slices()[template.parts.index(part)]
-        changed = np.nonzero(local.z != z)[0]
-        assert changed.size and changed.min() >= sl.start and changed.max() < sl.stop
-        # the returned face is the decoder's at the returned z
-        with torch.no_grad():
-            np.testing.assert_allclose(local.verts, model.decode(torch.as_tensor(local.z)[None])[0].numpy(), atol=1e-4)
+        for result in (plain, local):
+            changed = np.nonzero(result.z != z)[0]
+            assert changed.size and changed.min() >= sl.start and changed.max() < sl.stop
+            # the returned face is the decoder's at the returned z
+            with torch.no_grad():
+                decoded = model.decode(torch.as_tensor(result.z)[None])[0].numpy()
+            np.testing.assert_allclose(result.verts, decoded, atol=1e-4)
 
 
 def test_local_solver_is_the_same_from_a_cached_base_and_jacobian(block_grid):

@@ -173,7 +173,7 @@ def test_fast_editor_matches_the_reference_on_a_block_model(block_run, tiny):
     top = np.nonzero(template.part_ids == template.parts.index("top"))[0]
     v = int(top[np.argmax(template.verts[top, 1] - 0.01 * np.abs(template.verts[top, 0]))])
     handles = [Handle(v, displacement=(1.0, 2.0, 3.0))]
-    options = EditOptions(iterations=30)
+    options = EditOptions(iterations=30, solver="adam")
     ref = edit(model, template, z, handles, replace(options, solver="reference"))
     fast = editor.edit(template, z, handles, options)
     np.testing.assert_allclose(fast.z, ref.z, atol=2e-4)

@@ -221,7 +221,7 @@ def peak_inside(template: Template, face0, face, parts) -> bool:
 
 
 def run_ablation(template: Template, base_faces: np.ndarray, train_faces: np.ndarray, model, *, no_contrastive=None,
-                 coma=None, options: EditOptions = EditOptions(), progress: bool = True,
+                 coma=None, options: EditOptions = EditOptions(solver="adam"), progress: bool = True,
                  part_pca: bool = True, variants: list[tuple[str, object]] = ()) -> list[dict]:
     """Rows of the table: one per method, mean delta_in / delta_out / residual (mm), ms per edit.
 

@@ -2,15 +2,19 @@
 
 An edit is a set of handles: a vertex (index or landmark name) with a displacement in mm or an
 absolute target, optionally mirrored. Only the sub-latents of the parts the handles lie in are
-optimized, with Adam, on
+optimized, on (eq. 2.7)
 
     l_E = mean_handles ||v'_h - c_h||_2 + w_reg * mean_{other vertices, xyz} |F(z') - F(z)|
 
 where F(z) is the face before the edit. Options give the thesis's ablations: global
 optimization (every sub-latent) and no regularization.
 
-The fast solvers run on the frozen decoder of facegen.shape.fastedit (``local``: restricted to
-what the free sub-latent can change, facegen.shape.localedit); ``solver="reference"`` is the
+The default solver, ``local``, is Levenberg-Marquardt on the decoder restricted to what the
+free sub-latent can change (facegen.shape.localedit), with the L1 term weighted by part
+(fastedit.INSIDE_WEIGHT / OUTSIDE_WEIGHT): an edit in about 20 ms on the CPU, at a lower eq. 2.7
+loss than the thesis's 50 Adam iterations and with less movement outside the part
+(docs/editing.md). ``adam`` is the thesis's optimizer on the frozen fast decoder
+(facegen.shape.fastedit), the reference of quality; ``solver="reference"`` is the
 straightforward autograd loop that ``adam`` reproduces.
 
 Pins (``edit(..., pins=...)``; ``edit_sequence`` pins each earlier edit's handles) are vertices
@@ -55,7 +59,7 @@ def edit(model, template: Template, z: np.ndarray, handles: list[Handle], option
          pins=None) -> EditResult:
     """Apply one edit to the face with latent ``z`` (Z,). See the module docstring.
 
-    solver "adam" (default), "lm" and "local" run on the frozen fast decoder
+    solver "local" (default), "adam" and "lm" run on the frozen fast decoder
     (facegen.shape.fastedit); "reference" is the straightforward autograd loop below, which
     "adam" reproduces. pins: vertex indices held in place (see the module docstring).
     """

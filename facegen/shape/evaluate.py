@@ -135,7 +135,7 @@ def leak_report(model, template: Template, faces: np.ndarray, region: np.ndarray
     from .edit import edit
     from .problem import EditOptions
 
-    options = options or EditOptions()
+    options = options or EditOptions(solver="adam")  # the thesis's method, as the ablation
     pid, names = template.part_ids, template.parts.names
     x = torch.from_numpy(np.array(faces, np.float32))
     rng = np.random.default_rng(seed)

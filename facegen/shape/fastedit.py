@@ -50,6 +50,12 @@ if TYPE_CHECKING:
     from ..template import Template
 
 SOLVERS = ("adam", "lm", "local")
+# The `local` solver's L1 weights inside / outside the edited parts. Eq. 2.7's own optimum leaks
+# 8.7 % more out of the part than 50 Adam iterations stop at (docs/editing.md, "The optimizer");
+# weighted this way the solver lands below Adam's eq. 2.7 loss *and* its delta_out, with
+# delta_in and the handle residual no worse (benchmarks/edit_quality.py).
+INSIDE_WEIGHT = 0.25
+OUTSIDE_WEIGHT = 4.0
 
 
 def _as_mask(free, size: int) -> np.ndarray:
@@ -477,9 +483,14 @@ class FastEditor:
         return z.numpy(), losses, timing
 
     def _solve_local(self, z0, free, handle_idx, targets, face0, w_reg, regularize, iterations, eps, weights,
-                     **local_args):
+                     in_part: np.ndarray | None = None, inside_weight: float | None = None,
+                     outside_weight: float | None = None, **local_args):
         """The ``local`` solver: (z (Z,), losses, timing, the face at z (V, 3) mm); the base at
-        the result joins the cache, so the next edit of the result starts without a full pass."""
+        the result joins the cache, so the next edit of the result starts without a full pass.
+
+        in_part (V,) bool: the edited parts' vertices. Given, the L1 term is weighted
+        ``inside_weight`` on them and ``outside_weight`` off them (the part-weighted eq. 2.7 the
+        solver minimizes, and ``losses`` are of; module docstring); None: eq. 2.7 itself."""
         dec = self.decoder
         t0 = time.perf_counter()
         plan = self.plan(free)
@@ -487,12 +498,23 @@ class FastEditor:
         t_base = time.perf_counter() - t0
         face0_t = base.face if face0 is None else torch.as_tensor(np.asarray(face0), dtype=torch.float32)
         problem = _Problem(dec, handle_idx, targets, face0_t, w_reg, regularize, weights)
+        reg_w = problem.reg_w
+        if in_part is not None:
+            inside = INSIDE_WEIGHT if inside_weight is None else inside_weight
+            outside = OUTSIDE_WEIGHT if outside_weight is None else outside_weight
+            scale = torch.where(torch.as_tensor(in_part), float(inside), float(outside))
+            reg_w = reg_w * scale.unsqueeze(1)
         local = LocalProblem(dec, plan, base.face, face0_t, problem.hv, problem.tgt, problem.hw,
-                             problem.reg_w, problem.regularize)
+                             reg_w, problem.regularize)
         key = free.tobytes()
+        jac0 = base.jacobians.get(key)
+        exact = jac0 is not None
+        if jac0 is None:
+            jac0 = base.carried.get(key)  # an earlier face's, along a chain of edits: a first guess
         dp, losses, timing, da, dy, deltas, jac0 = solve_local(dec, plan, base, local, iterations, eps,
-                                                              jac0=base.jacobians.get(key), **local_args)
-        base.jacobians[key] = jac0  # at z0 whatever the handles: a drag that goes on reuses it
+                                                              jac0=jac0, jac0_exact=exact, **local_args)
+        if jac0 is not None:
+            base.jacobians[key] = jac0  # at z0 whatever the handles: a drag that goes on reuses it
         free_t = torch.as_tensor(free)
         z = z0.clone()
         z[free_t] += dp
@@ -626,7 +648,8 @@ class FastEditor:
                 z_t, losses, self.last_timing, face_t = self._solve_local(
                     torch.as_tensor(z0), _as_mask(free, self.decoder.latent_size), all_idx, all_targets, None,
                     options.w_reg, options.regularize, int(solver_args.pop("lm_iterations", 10)),
-                    float(solver_args.pop("eps", 0.05)), weights, **solver_args)
+                    float(solver_args.pop("eps", 0.05)), weights,
+                    in_part=np.isin(template.part_ids, [template.parts.names.index(p) for p in parts]), **solver_args)
             z_new, face = z_t.numpy(), face_t.numpy()
             self.last_timing["base_s"] = t_base  # the face's activations: a full pass, or the cache
         else:

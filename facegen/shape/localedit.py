@@ -149,36 +149,79 @@ class Base:
     def __init__(self, dec, z: torch.Tensor):
         self.z = z.clone()
         self.jacobians: dict[bytes, torch.Tensor] = {}  # per free mask, (n, rows) at z (solve_local)
+        # per free mask, one at an earlier face of the chain: a first guess (solve_local's jac0_exact)
+        self.carried: dict[bytes, torch.Tensor] = {}
+        self._on_support: dict[LocalPlan, tuple] = {}
+        self._pending: tuple | None = None  # (parent, plan, da, per-layer deltas): see ``moved``
         h = dec.fc(z)
-        self.a = h.view(dec.coarse).clone()
+        self._a = h.view(dec.coarse).clone()
         keep: list = []
         dec.forward(h, dec.fc_weight[:, :0].t(), z[:0], keep=keep)  # the frozen decoder's fast pass
-        self.y: list[torch.Tensor] = keep[0::2]
-        self.e: list[torch.Tensor | None] = keep[1::2]
-        self.face = (self.y[-1] * dec.std).add_(dec.mean_face)  # rounded as model.denormalize
+        self._y: list[torch.Tensor] = keep[0::2]
+        self._e: list[torch.Tensor | None] = keep[1::2]
+        self.face = (self._y[-1] * dec.std).add_(dec.mean_face)  # rounded as model.denormalize
+
+    def on_support(self, plan: LocalPlan) -> tuple:
+        """The activations a restricted pass reads, gathered once per plan: (a on A_0, ELU of
+        it, per layer but the last y and e on its output support)."""
+        got = self._on_support.get(plan)
+        if got is None:
+            a0 = self.a[plan.a0]
+            ys = [y[lay.o] for lay, y in zip(plan.layers[:-1], self.y)]
+            es = [e[lay.o] for lay, e in zip(plan.layers[:-1], self.e) if e is not None]
+            got = self._on_support[plan] = (a0, F.elu(a0), ys, es)
+        return got
 
     def moved(self, plan: LocalPlan, da: torch.Tensor, dys: list[torch.Tensor], dz_free: torch.Tensor,
               free: torch.Tensor, face: torch.Tensor) -> Base:
-        """The base at z + dz: a copy with the deltas of one restricted pass added on the supports."""
+        """The base at z + dz: the deltas of one restricted pass added on the supports. The
+        copies are made when the new base is first read (``_materialize``): a drag that edits
+        the same face again never reads it."""
         new = object.__new__(Base)
         new.z = self.z.clone()
         new.z[free] += dz_free
         new.jacobians = {}
-        new.a = self.a.clone()
-        new.a[plan.a0] += da.view(len(plan.a0), -1)
-        new.y, new.e = [], []
-        for lay, y, e, dy in zip(plan.layers, self.y, self.e, dys):
+        new.carried = {**self.carried, **self.jacobians}  # the nearest face's, where there are two
+        new._on_support = {}
+        new.face = face
+        new._pending = (self, plan, da, dys)
+        return new
+
+    def _materialize(self) -> None:
+        parent, plan, da, dys = self._pending
+        a = parent.a.clone()
+        a[plan.a0] += da.view(len(plan.a0), -1)
+        ys: list[torch.Tensor] = []
+        es: list[torch.Tensor | None] = []
+        for lay, y, e, dy in zip(plan.layers, parent.y, parent.e, dys):
             y = y.clone()
             y[lay.o] += dy
-            new.y.append(y)
+            ys.append(y)
             if e is None:
-                new.e.append(None)
+                es.append(None)
             else:
                 e = e.clone()
                 e[lay.o] = F.elu(y[lay.o])
-                new.e.append(e)
-        new.face = face
-        return new
+                es.append(e)
+        self._a, self._y, self._e, self._pending = a, ys, es, None
+
+    @property
+    def a(self) -> torch.Tensor:
+        if self._pending is not None:
+            self._materialize()
+        return self._a
+
+    @property
+    def y(self) -> list[torch.Tensor]:
+        if self._pending is not None:
+            self._materialize()
+        return self._y
+
+    @property
+    def e(self) -> list[torch.Tensor | None]:
+        if self._pending is not None:
+            self._materialize()
+        return self._e
 
 
 def restricted_pass(dec, plan: LocalPlan, base: Base, da: torch.Tensor, tangents: torch.Tensor | None = None,
@@ -193,9 +236,10 @@ def restricted_pass(dec, plan: LocalPlan, base: Base, da: torch.Tensor, tangents
     batch = 1 + (tangents.shape[1] if tangents is not None else 0)
     bufs = plan.buffers(dec, batch)
     x = bufs[0][0]
-    a = base.a[plan.a0].add(da.view(len(plan.a0), -1))
+    a0, e_a0, ys0, es0 = base.on_support(plan)
+    a = a0.add(da.view(len(plan.a0), -1))
     e = F.elu(a)
-    x[:, 0] = e - F.elu(base.a[plan.a0])
+    torch.sub(e, e_a0, out=x[:, 0])
     if tangents is not None:
         torch.mul(tangents, e.clamp(max=0.0).add_(1.0).unsqueeze(1), out=x[:, 1:])  # ELU'(a) = elu(a) + 1 below 0
     last = len(plan.layers) - 1
@@ -229,13 +273,10 @@ def restricted_pass(dec, plan: LocalPlan, base: Base, da: torch.Tensor, tangents
         if keep is not None:
             keep.append(dy[:, 0].clone())
         if i < last:
-            yy = base.y[i][lay.o].add_(dy[:, 0])
-            e = F.elu(yy)
+            e = F.elu(ys0[i].add(dy[:, 0]))
             if tangents is not None:
                 dy[:, 1:].mul_(e.clamp(max=0.0).add_(1.0).unsqueeze(1))
-            e0 = base.e[i]
-            assert e0 is not None  # every layer but the last has its ELU output
-            dy[:, 0] = e.sub_(e0[lay.o])
+            torch.sub(e, es0[i], out=dy[:, 0])
             x = dy
         else:
             return dy
@@ -249,25 +290,26 @@ def restricted_vjp(dec, plan: LocalPlan, base: Base, da: torch.Tensor, keep: lis
     the transposed ring-prefix Laplacians (T_k(L) is symmetric), the up-sampling transposed,
     ELU's derivative from the pass's pre-activations."""
     g = grad
+    a0, _, ys0, _ = base.on_support(plan)
     for i in range(len(plan.layers) - 1, -1, -1):
         lay, layer = plan.layers[i], dec.layers[i]
         K, s = layer.K, lay.rings
         # d/dc_k = T_k(L) g on B: t_k lives on the rows within K - 1 - k rings of B
-        gc = torch.empty(s[0], K, layer.c_out)
+        gc = torch.empty(K, s[0], layer.c_out)  # k-major: each T_k g is one contiguous copy
         t_prev, t_cur = None, g
-        gc[:, 0] = g[:s[0]]
+        gc[0] = g[:s[0]]
         for k in range(1, K):
             j = K - 1 - k  # rows s_j, columns s_{j+1}
             nxt = torch.mm(lay.laps_t[j], t_cur[:s[j + 1]]) if t_prev is None else \
                 torch.addmm(t_prev[:s[j]], lay.laps_t[j], t_cur[:s[j + 1]], beta=-1.0, alpha=2.0)
-            gc[:, k] = nxt[:s[0]]
+            gc[k] = nxt[:s[0]]
             t_prev, t_cur = t_cur, nxt
-        gm = gc.view(s[0], -1)
+        gm = gc.permute(1, 0, 2).reshape(s[0], -1)  # (|B|, K * C_out), as wcat's columns
         if lay.up_t is not None:
             gm = torch.mm(lay.up_t, gm)
         gx = gm @ layer.wcat_t  # (|A|, C_in)
         # through the ELU before this layer: at its input's pre-activation
-        pre = base.a[plan.a0] + da.view(len(plan.a0), -1) if i == 0 else base.y[i - 1][plan.layers[i - 1].o] + keep[i - 1]
+        pre = a0 + da.view(len(plan.a0), -1) if i == 0 else ys0[i - 1] + keep[i - 1]
         g = gx * F.elu(pre).clamp(max=0.0).add_(1.0)
     return torch.mv(plan.w.t(), g.reshape(-1))
 
@@ -288,17 +330,20 @@ class LocalProblem:
         pos[support] = torch.arange(len(support))
         hpos = pos[hv]
         inside = hpos >= 0
-        r0 = base_face - face0  # 0 unless the caller's face0 is not the base's own
         d0 = base_face[hv] - targets
         self.const = float((d0[~inside].norm(dim=1) * hw[~inside]).sum())
-        if regularize:
-            off = torch.ones(dec.n_verts, dtype=torch.bool)
-            off[support] = False
-            self.const += float((r0[off].abs() * reg_w[off]).sum())
+        if face0 is base_face:  # the usual case: the face does not move off the support
+            self.shift = torch.zeros(3 * len(support))
+        else:
+            r0 = base_face - face0
+            if regularize:
+                off = torch.ones(dec.n_verts, dtype=torch.bool)
+                off[support] = False
+                self.const += float((r0[off].abs() * reg_w[off]).sum())
+            self.shift = r0[support].reshape(-1).clone()
         self.hw = hw[inside]
         self.n_h = int(inside.sum())
         self.rows_h = (hpos[inside][:, None] * 3 + torch.arange(3)).reshape(-1)
-        self.shift = r0[support].reshape(-1).clone()
         self.shift[self.rows_h] = d0[inside].reshape(-1)
         self.reg = reg_w[support].reshape(-1).contiguous()
         self.regularize = regularize
@@ -343,8 +388,9 @@ def irls_step(res, jac_t, mu, *, reg, rows_h, hw, regularize, eps, inner, wj, ey
 
 def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterations: int = 10,
                 eps: float = 0.05, inner: int = 3, tol: float = 1e-4, prune: float = 1e-2,
+                predicted_tol: float = 1e-2,
                 refresh: tuple[int, ...] = (), jacobian_every: bool = False, jac0: torch.Tensor | None = None,
-                max_exact: int = 1, adjoint: bool = True):
+                jac0_exact: bool = True, max_exact: int = 1, adjoint: int = 1_000_000):
     """Levenberg-Marquardt on the Charbonnier-smoothed eq. 2.7 over the free dims (module
     docstring).
 
@@ -364,8 +410,13 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
     every trial point is evaluated exactly on all rows (a B = 1 pass) and kept only if the
     exact loss falls.
 
+    ``jac0_exact`` False: ``jac0`` is only near the Jacobian at z0 (one at an earlier face of a
+    chain of edits, ``Base.carried``): the steps run on it as on the exact one (the secant and
+    adjoint updates correct it where the steps go), and it is not returned for the cache.
+    ``adjoint``: at most this many adjoint updates.
+
     Returns (dp (n,), losses, timing, da, dy, per-layer deltas of the returned point, the
-    Jacobian at z0 for a cache).
+    Jacobian at z0 for a cache, or None where there is none).
     """
     n = plan.n_free
     eye = np.eye(n)
@@ -376,13 +427,17 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
         out = restricted_pass(dec, plan, base, torch.mv(plan.w, dp), plan.tangents)
         return problem.residual(out[:, 0]), out[:, 1:].permute(1, 0, 2).reshape(n, -1).mul_(problem.std)
 
+    counts = {"passes": 0, "reverse_passes": 0, "solves": 0}
+
     def evaluate(dp):
+        counts["passes"] += 1
         keep: list = []
         da = torch.mv(plan.w, dp)
         out = restricted_pass(dec, plan, base, da, None, keep=keep)
         return problem.residual(out[:, 0]), (da, out[:, 0], keep)
 
     t0 = clock()
+    exact_at_z0 = jac0 is None or jac0_exact
     if jac0 is None:
         res, jac0 = jacobian(torch.zeros(n))
         t_jac += clock() - t0
@@ -401,6 +456,7 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
     wj = torch.empty(n, len(idx))
 
     def sub_problem(res_s, jac_t, mu):
+        counts["solves"] += 1
         return irls_step(res_s, jac_t, mu, reg=reg, rows_h=rows_h, hw=problem.hw, regularize=problem.regularize,
                          eps=eps, inner=inner, wj=wj, eye=eye)
 
@@ -409,7 +465,7 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
     cur = problem.exact(res)
     losses = [cur]
     mu, rejected = 1e-3, 0
-    exact_here, n_exact = True, 1  # is the Jacobian exact at dp; exact ones computed
+    exact_here, n_exact = True, 1  # is the Jacobian exact at dp (a carried one counts); exact ones computed
 
     def stalled() -> bool:
         """On a stall: recompute the Jacobian where it was only updated (True: go on)."""
@@ -423,6 +479,13 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
         exact_here, n_exact, mu = True, n_exact + 1, 1e-3
         return True
 
+    def smoothed(res_s) -> torch.Tensor:
+        """The smoothed loss on the sub-problem's rows (up to the constant of the others)."""
+        val = torch.dot(reg, torch.sqrt(res_s * res_s + eps * eps)) if problem.regularize else torch.zeros(())
+        if problem.n_h:
+            val = val + torch.dot(problem.hw, torch.sqrt(res_s[rows_h].view(problem.n_h, 3).pow(2).sum(1) + eps * eps))
+        return val
+
     def smoothed_grad(res_s):
         """d (smoothed loss) / d rows, on the sub-problem's rows."""
         w = reg * res_s / torch.sqrt(res_s * res_s + eps * eps) if problem.regularize else torch.zeros_like(res_s)
@@ -432,11 +495,13 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
         return w
 
     grad_rows = torch.zeros(rows_total := len(sel))
+    n_adjoint = 0
     t_vjp = 0.0
 
     def adjoint_update(res_new, st):
         """J += (g - J w) w^T / |w|^2 with g the exact gradient: J's gradient is then exact here."""
         nonlocal t_vjp
+        counts["reverse_passes"] += 1
         t0 = clock()
         w = smoothed_grad(res_new[idx])
         grad_rows.zero_()
@@ -447,12 +512,15 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
             jac.addr_(g - torch.mv(jac, w), w, alpha=1.0 / ww)
         t_vjp += clock() - t0
 
+    last_gain = 0.0
     for step in range(iterations):
         t0 = clock()
         res_s = res[idx]
         d = sub_problem(res_s, jac, mu)
         t1 = clock()
         t_step += t1 - t0
+        if predicted_tol > 0 and float(smoothed(res_s) - smoothed(torch.addmv(res_s, jac.t(), d))) < predicted_tol * cur:
+            break  # the linearized loss gains too little: converged (no pass spent to learn it)
         if jacobian_every:
             res_new, full = jacobian(dp + d)
             jac_new = full[:, idx].contiguous()
@@ -475,13 +543,17 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
             dp, res, jac, cur, state = dp + d, res_new, jac_new, new, st
             losses.append(cur)
             mu, rejected = max(mu / 3.0, 1e-7), 0
-            was_exact, exact_here = exact_here, jacobian_every
-            # an updated Jacobian counts as stalled 10x sooner: an exact one may go much further
-            # (its own prediction cannot tell: it is wrong in the directions not stepped along)
-            if gain < (tol if was_exact else 10.0 * tol) * cur and not stalled():
+            exact_here = jacobian_every
+            # converged when the gains fall geometrically and what is left of the series,
+            # gain r / (1 - r) with r this gain over the last, is below predicted_tol: no pass
+            # spent to learn it (a slow decay goes on: its series has much left)
+            r = gain / last_gain if last_gain > 0 else 1.0
+            last_gain = gain
+            if (gain < tol * cur or (r < 1.0 and gain * r / (1.0 - r) < predicted_tol * cur)) and not stalled():
                 break
-            if adjoint and not jacobian_every and not exact_here:
+            if n_adjoint < adjoint and not jacobian_every and not exact_here:
                 adjoint_update(res, st)
+                n_adjoint += 1
         else:
             exact_here = exact_here and jacobian_every  # the update moved J away from the exact one
             mu, rejected = mu * 10.0, rejected + 1
@@ -502,5 +574,5 @@ def solve_local(dec, plan: LocalPlan, base: Base, problem: LocalProblem, iterati
     da, dy, keep = state
     # forward: B = 1 passes; jacobian: batched passes; backward: reverse passes; step: solves
     timing = {"forward_s": t_fwd, "jacobian_s": t_jac, "backward_s": t_vjp, "step_s": t_step,
-              "rows": int(len(idx)), "rows_support": int(len(sel))}
-    return dp, losses, timing, da, dy.clone(), keep, jac0
+              "rows": int(len(idx)), "rows_support": int(len(sel)), **counts}
+    return dp, losses, timing, da, dy.clone(), keep, jac0 if exact_at_z0 else None

@@ -54,9 +54,10 @@ class EditOptions:
     w_reg: float = 3.0
     scope: str = "part"  # "part": only the handles' parts' sub-latents (the method); "global": all of z
     regularize: bool = True
-    # "adam": the thesis's Adam (fast path); "lm": Levenberg-Marquardt; "local": LM on the decoder
-    # restricted to the free sub-latent's support (facegen.shape.localedit); "reference": plain autograd
-    solver: str = "adam"
+    # "local" (default): LM on the decoder restricted to the free sub-latent's support, the L1 term
+    # weighted by part (facegen.shape.localedit, docs/editing.md); "adam": the thesis's Adam (the
+    # reference of quality, fast path); "lm": Levenberg-Marquardt; "reference": plain autograd Adam
+    solver: str = "local"
 
     def __post_init__(self):
         if self.solver not in self.SOLVERS:

@@ -76,9 +76,9 @@ class Document:
     index: int
 
 
-# A drag is solved with the interactive solver (facegen/shape/localedit.py): it caches the face's
-# activations and Jacobian across the drags of one face. The saved recipe names it per edit
-# (it differs from the batch default), so `facegen edit` computes the same meshes.
+# A drag is solved with the interactive solver (facegen/shape/localedit.py), the batch default
+# too: it caches the face's activations and Jacobian across the drags of one face. A saved recipe
+# names the solver only where it is not the default, so `facegen edit` computes the same meshes.
 DRAG_SOLVER = "local"
 
 
