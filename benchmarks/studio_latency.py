@@ -6,11 +6,17 @@
 Starts the studio on a free port (face 0 of seed 3, the default edit options), opens the page in
 headless Chromium (Debian's chromium through Playwright, as tests/test_studio.py does) and makes
 ``--drags`` mouse drags of landmarks (mirrored where they have a mirror), undoing each so every
-drag edits the same face. The page records, per drag, from ``performance.now()`` at the release:
-``response_ms`` (the request until the binary frame is read), ``total_ms`` (until the
-``requestAnimationFrame`` callback right after the frame that draws the new mesh: the mesh is on
-screen) and ``solver_ms`` (the server's time in ``facegen.shape.edit.edit``). The issue's target is
-a median ``total_ms`` of at most 100 ms.
+drag edits the same face. The page records, per drag, from ``performance.now()`` at the release
+(facegen/studio/static/studio.js, ``sendEdit``): ``response_ms`` (the request until the binary
+frame is read), ``server_ms`` (the server's time answering it, its Server-Timing header),
+``solver_ms`` (of which ``facegen.shape.edit.edit``), ``apply_ms`` and ``render_ms`` (the page
+reading the frame and issuing the draw calls), ``drawn_ms`` (the GPU has executed them: a 1-pixel
+``readPixels`` returns), ``first_frame_ms`` (the next animation frame begins: the one that takes the
+drawn canvas to the compositor) and ``total_ms``: the animation frame after that one begins, when
+the frame with the new mesh has gone to the screen. The issue's target is a median ``total_ms`` of
+at most 100 ms. (Until 2026-12-18 the page took ``total_ms`` at the animation frame in which it
+issued the draw calls; with SwiftShader that came before the GPU had drawn anything: see
+docs/studio.md, Latency.)
 """
 
 from __future__ import annotations
@@ -27,6 +33,8 @@ from common import machine_info, summary_ms, write_result  # noqa: E402
 from facegen.studio.launch import open_session
 from facegen.studio.server import make_server, serve_in_thread
 
+# what the page records per drag besides total_ms (see the docstring)
+PARTS = ("response_ms", "server_ms", "solver_ms", "apply_ms", "render_ms", "drawn_ms", "first_frame_ms")
 # (landmark, pixels right, pixels up): short drags, as an artist's
 DRAGS = [("mouth_corner_left", 20, 8), ("nostril_left_outer", 18, 0), ("eye_left_outer_corner", 0, 16),
          ("chin", 0, -20), ("lip_lower_middle", 0, -14)]
@@ -81,6 +89,7 @@ def main():
                 page.click("#undo")
                 page.wait_for_function("studio.state.undo === 0 && !studio.busy")
             samples = page.evaluate("studio.latencies")
+            gl = page.evaluate("studio.gl")
             if args.screenshot:
                 v = t.landmarks["nostril_left_outer"]
                 xy = page.evaluate(f"studio.screenOf({v})")
@@ -101,16 +110,20 @@ def main():
         server.shutdown()
         server.server_close()
     total = [s["total_ms"] for s in samples]
+    parts = {k.removesuffix("_ms"): summary_ms([s[k] for s in samples]) for k in PARTS if all(
+        s.get(k) is not None for s in samples)}
     result = {
-        "what": "drag release to the edited mesh on screen, measured in the page (performance.now, "
-                "requestAnimationFrame after the frame that draws it)",
+        "what": "drag release to the edited mesh on screen, measured in the page (performance.now at "
+                "the second requestAnimationFrame callback after the GPU has drawn the mesh, a 1-pixel "
+                "readPixels: the first frame begun after the frame that shows it)",
         "face": "seed 3 index 0", "model": str(session.models.shape.source), "drags": len(samples),
+        "gl": gl,
         "total": summary_ms(total),
-        "response": summary_ms([s["response_ms"] for s in samples]),
-        "solver": summary_ms([s["solver_ms"] for s in samples]),
+        **parts,
         "page_and_transfer_ms_median": round(statistics.median(s["total_ms"] - s["solver_ms"] for s in samples), 2),
+        "after_response_ms_median": round(statistics.median(s["total_ms"] - s["response_ms"] for s in samples), 2),
         "target_median_ms": 100, "met": statistics.median(total) <= 100,
-        "samples": [{k: round(v, 2) for k, v in s.items()} for s in samples],
+        "samples": [{k: None if v is None else round(v, 2) for k, v in s.items()} for s in samples],
         **machine_info(1, load0, os.getloadavg(), "the studio computes each edit on one torch thread and one "
                        "BLAS thread, as `facegen edit` does (same bits); headless Chromium with SwiftShader"),
         "measured": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

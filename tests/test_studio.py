@@ -98,6 +98,11 @@ def test_opening_a_recipe_replays_its_edits(server, recipe):
     status, kind, body = call(server, "GET", "/api/topology")
     tris = np.frombuffer(body, "<u4").reshape(-1, 3)
     assert status == 200 and np.array_equal(tris, server.session.template.tris)
+    # The heat-map inset's triangles: about a quarter of the face's, on a subset of its vertices.
+    status, kind, body = call(server, "GET", "/api/heat-topology")
+    coarse = np.frombuffer(body, "<u4").reshape(-1, 3)
+    assert status == 200 and 0.2 * len(tris) < len(coarse) < 0.3 * len(tris)
+    assert coarse.max() < server.session.template.n_verts and len(np.unique(coarse)) < 0.4 * server.session.template.n_verts
 
 
 def test_edit_undo_redo_and_the_saved_recipe_round_trips(server, recipe, tmp_path):
@@ -230,8 +235,15 @@ def test_the_page_drags_a_vertex_and_facegen_edit_reproduces_the_saved_recipe(se
             page.mouse.down()
             for k in range(1, 6):
                 page.mouse.move(xy["x"] + 5 * k, xy["y"] - 2 * k)
+            # the picked vertex, its mirror, the drag's target and line: SVG over the canvas
+            shown_marks = "[...document.querySelectorAll('#marks > *')].map(e => e.style.display !== 'none')"
+            assert page.evaluate(shown_marks) == [True, True, True, True]
             page.mouse.up()  # a drag edits
             page.wait_for_function("studio.latencies.length === 1", timeout=120_000)
+            assert page.evaluate(shown_marks) == [True, True, False, False]  # the target goes with the old face
+            lat = page.evaluate("studio.latencies[0]")  # what benchmarks/studio_latency.py reads
+            assert lat["server_ms"] >= lat["solver_ms"] - 0.1 and lat["response_ms"] > lat["solver_ms"]
+            assert lat["response_ms"] <= lat["drawn_ms"] <= lat["first_frame_ms"] <= lat["total_ms"]
             shown = np.asarray(page.evaluate("studio.positions()")).reshape(-1, 3)
             assert np.linalg.norm(shown - shown0, axis=1).max() > 0.5  # the displayed mesh moved
             assert np.linalg.norm(shown[picked] - shown0[picked]) > 0.5

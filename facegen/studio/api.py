@@ -1,7 +1,8 @@
 """The studio's HTTP API as plain functions: (session, request body) -> Response.
 
 Meshes travel as little-endian binary: the topology once (``GET /api/topology``: Uint32
-triangle corners, T x 3), then after every change a *frame*:
+triangle corners, T x 3; ``GET /api/heat-topology``: the heat-map inset's coarser triangles on the
+same vertices), then after every change a *frame*:
 
     uint32 n       bytes of the JSON state that follows
     n bytes        UTF-8 JSON: the state (edits, metrics, undo/redo counts, ...), padded with
@@ -15,10 +16,12 @@ unknown path), 409 (cannot write), 413 (body too large); the server keeps servin
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import mimetypes
 import struct
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
@@ -155,6 +158,53 @@ def frame(session: Session) -> Response:
                     + moved.tobytes())
 
 
+# --- the heat map's triangles ---------------------------------------------------------------------
+
+HEAT_MAP_RATIO = 0.25  # the heat-map inset's triangles against the face's
+HEAT_MAP_VERSION = 1  # bump when the decimation changes: the cache key holds it
+_heat_lock = threading.Lock()
+_heat_tris: dict[str, np.ndarray] = {}
+
+
+def heat_map_tris(template) -> np.ndarray:
+    """(T', 3) int64 triangles for the page's heat-map inset: the template's, decimated to about
+    HEAT_MAP_RATIO of them on a subset of its vertices (facegen.meshops.lodchain: no vertex moves),
+    so the inset draws the face's own positions, normals and heat colours by vertex index.
+
+    The inset is ~290 px across, where the full mesh has about a triangle per pixel; a software
+    renderer (Chromium's SwiftShader) spends the same time on a triangle however small, and drew
+    the inset in as long as the face itself (~13 ms; ~4 ms decimated). Made once per template
+    (~2 s) and kept in ``$FACEGEN_CACHE/lods/``; the full triangles where the template's UVs do
+    not follow its polygons (the decimation keeps UV seams, so it needs them)."""
+    from ..io.npzcache import cache_dir, read_arrays, write_arrays
+    from ..io.obj import triangulate
+    from ..meshops.lodchain import decimation_chain
+
+    h = hashlib.sha256(f"studio heat map {HEAT_MAP_VERSION} {HEAT_MAP_RATIO}".encode())
+    for a in (template.verts, template.tris, template.uvs, template.poly_uvs):
+        h.update(np.ascontiguousarray(a, "<f8").tobytes())
+    key = h.hexdigest()
+    with _heat_lock:
+        if key in _heat_tris:
+            return _heat_tris[key]
+        path = cache_dir() / "lods" / f"studio-heat-{key[:32]}.npz"
+        stored = read_arrays(path, key)
+        if stored is not None and "tris" in stored:
+            tris = stored["tris"]
+        else:
+            tris = np.asarray(template.tris)
+            tri_uvs = triangulate(template.poly_uvs)
+            if tri_uvs.shape == tris.shape and tri_uvs.min(initial=0) >= 0:
+                try:
+                    (level,) = decimation_chain(template.verts, tris, tri_uvs, template.uvs, [HEAT_MAP_RATIO])
+                    tris = level.tris
+                    write_arrays(path, key, {"tris": tris}, "the studio's heat-map triangles")
+                except FacegenError:
+                    pass  # the full triangles: slower to draw, the same picture
+        _heat_tris[key] = tris
+        return tris
+
+
 # --- the handlers ------------------------------------------------------------------------------
 
 def get_template(session: Session, body: dict) -> Response:
@@ -172,6 +222,11 @@ def get_template(session: Session, body: dict) -> Response:
 
 def get_topology(session: Session, body: dict) -> Response:
     return Response(200, "application/octet-stream", np.ascontiguousarray(session.template.tris, "<u4").tobytes())
+
+
+def get_heat_topology(session: Session, body: dict) -> Response:
+    return Response(200, "application/octet-stream",
+                    np.ascontiguousarray(heat_map_tris(session.template), "<u4").tobytes())
 
 
 def get_frame(session: Session, body: dict) -> Response:
@@ -277,6 +332,7 @@ Handler = Callable[[Session, dict], Response]
 ROUTES: dict[tuple[str, str], Handler] = {
     ("GET", "/api/template"): get_template,
     ("GET", "/api/topology"): get_topology,
+    ("GET", "/api/heat-topology"): get_heat_topology,
     ("GET", "/api/frame"): get_frame,
     ("POST", "/api/edit"): post_edit,
     ("POST", "/api/undo"): post_undo,

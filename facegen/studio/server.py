@@ -12,6 +12,7 @@ from __future__ import annotations
 import errno
 import sys
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from urllib.parse import urlsplit
 
@@ -37,6 +38,7 @@ def _handler(server_host: str):
     class Handler(BaseHTTPRequestHandler):
         server: StudioServer
         protocol_version = "HTTP/1.1"  # keep-alive: a drag's request reuses the page's connection
+        disable_nagle_algorithm = True  # TCP_NODELAY: a frame's last segment goes out without waiting for an ACK
 
         def _allowed_host(self) -> bool:
             if server_host not in LOCAL_NAMES + ("::1",):
@@ -45,10 +47,12 @@ def _handler(server_host: str):
             name = host[: host.find("]") + 1] if host.startswith("[") else host.split(":")[0]
             return name in LOCAL_NAMES
 
-        def _send(self, r: Response) -> None:
+        def _send(self, r: Response, server_ms: float | None = None) -> None:
             self.send_response(r.status)
             self.send_header("Content-Type", r.content_type)
             self.send_header("Content-Length", str(len(r.body)))
+            if server_ms is not None:  # the page records it beside its own times (studio.js)
+                self.send_header("Server-Timing", f"app;dur={server_ms:.2f}")
             for k, v in r.headers.items():
                 self.send_header(k, v)
             self.end_headers()
@@ -77,7 +81,9 @@ def _handler(server_host: str):
                         self._send(json_response({"error": "send the body as Content-Type: application/json",
                                                   "kind": "bad_input"}, 415))
                         return
-                self._send(handle(self.server.session, method, urlsplit(self.path).path, body))
+                start = time.perf_counter()
+                answer = handle(self.server.session, method, urlsplit(self.path).path, body)
+                self._send(answer, (time.perf_counter() - start) * 1000)
             except (BrokenPipeError, ConnectionResetError):
                 pass  # the page went away mid-answer
             except Exception as e:  # a bug must not stop the server: say it, keep serving

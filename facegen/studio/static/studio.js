@@ -1,16 +1,24 @@
 // facegen studio: pick a vertex, drag it, see the edit. The server computes every edit
 // (facegen/studio/api.py); this page shows meshes and sends handles. Mesh data is binary:
-// the triangles once, then a frame (JSON state + Float32 positions + Float32 heat) per change.
+// the triangles once (the face's, and the heat-map inset's coarser ones on the same vertices), then
+// a frame (JSON state + Float32 positions + Float32 heat) per change.
+// Drawing is the costly part where the browser has no GPU (Chromium's SwiftShader: every pixel on
+// the CPU): the face is lit per vertex (litMaterial), multisampling is on only with a GPU, and the
+// markers and the drag line are SVG over the canvas, so picking and dragging do not redraw the face.
 import * as THREE from 'three';
 import { OrbitControls } from './vendor/three/OrbitControls.js';
 
 const $ = (id) => document.getElementById(id);
 const SKIN = [0.80, 0.64, 0.55];
+const SVG_NS = 'http://www.w3.org/2000/svg';
 const PART_COLOURS = ['#e6194b', '#3cb44b', '#ffe119', '#4363d8', '#f58231', '#911eb4', '#46f0f0', '#f032e6',
   '#bcf60c', '#fabebe', '#008080', '#e6beff'];
 // The heat map's ramp (as facegen.render's heat maps): grey at 0, yellow, red, wine at the edit's largest move.
 const HEAT = [[0, [0.72, 0.72, 0.72]], [0.33, [1.0, 0.86, 0.25]], [0.66, [0.88, 0.16, 0.1]], [1, [0.42, 0.0, 0.14]]];
 const DRAG_PIXELS = 4; // a press that moves less is a click (pick only)
+// "solving…" shows for a request that takes longer than this: a drag's edit usually arrives sooner,
+// and drawing the label and then taking it away would take CPU from the solver meanwhile.
+const BUSY_LABEL_MS = 250;
 const NEAR_LANDMARK_MM = 4;
 
 const studio = { ready: false, latencies: [], state: null, selected: null, busy: false };
@@ -34,14 +42,70 @@ async function api(path, body) {
 
 function say(text, kind = '') {
   const m = $('message');
+  if (m.textContent === text && m.className === kind) return; // no repaint for nothing
   m.textContent = text;
   m.className = kind;
 }
 
 // --- the scene -------------------------------------------------------------------------------
 
-function buildScene(tris) {
-  renderer = new THREE.WebGLRenderer({ canvas: $('canvas'), antialias: true, preserveDrawingBuffer: true });
+// The WebGL renderer's name, and whether it draws on the CPU (SwiftShader, llvmpipe, ...): there
+// 4x multisampling more than doubles the time to draw a frame (70 -> 140 ms for the face and inset
+// with MeshStandardMaterial at 770 x 760 px), so it is on only with a GPU, where it costs little.
+function glRenderer() {
+  const gl = document.createElement('canvas').getContext('webgl2');
+  if (!gl) return { name: 'none', software: false };
+  const info = gl.getExtension('WEBGL_debug_renderer_info');
+  const name = String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER));
+  gl.getExtension('WEBGL_lose_context')?.loseContext();
+  return { name, software: /swiftshader|llvmpipe|softpipe|software|basic render/i.test(name) };
+}
+
+// Diffuse lighting (three's Lambert: hemisphere and directional lights, irradiance x colour / pi)
+// evaluated per vertex, not per pixel: the fragment shader only writes the interpolated colour.
+// The head's vertices are a few pixels apart on screen, so it looks as MeshStandardMaterial did
+// (roughness 0.75: little specular), and SwiftShader draws it in about a third of the time.
+function litMaterial() {
+  return new THREE.ShaderMaterial({
+    lights: true,
+    vertexColors: true,
+    uniforms: THREE.UniformsUtils.clone(THREE.UniformsLib.lights),
+    vertexShader: `
+      #include <common>
+      #include <lights_pars_begin>
+      #include <colorspace_pars_fragment>
+      varying vec3 vShade;
+      void main() {
+        vec3 n = normalize(normalMatrix * normal);
+        vec3 irradiance = getAmbientLightIrradiance(ambientLightColor);
+        #if NUM_HEMI_LIGHTS > 0
+        #pragma unroll_loop_start
+        for ( int i = 0; i < NUM_HEMI_LIGHTS; i ++ ) {
+          irradiance += getHemisphereLightIrradiance(hemisphereLights[ i ], n);
+        }
+        #pragma unroll_loop_end
+        #endif
+        #if NUM_DIR_LIGHTS > 0
+        #pragma unroll_loop_start
+        for ( int i = 0; i < NUM_DIR_LIGHTS; i ++ ) {
+          irradiance += saturate(dot(n, directionalLights[ i ].direction)) * directionalLights[ i ].color;
+        }
+        #pragma unroll_loop_end
+        #endif
+        // sRGB output (the renderer's default) per vertex: the fragment shader does no pow() per pixel.
+        vShade = sRGBTransferOETF(vec4(RECIPROCAL_PI * color * irradiance, 1.0)).rgb;
+        gl_Position = projectionMatrix * modelViewMatrix * vec4(position, 1.0);
+      }`,
+    fragmentShader: `
+      varying vec3 vShade;
+      void main() { gl_FragColor = vec4(vShade, 1.0); }`,
+  });
+}
+
+function buildScene(tris, heatTris) {
+  const gpu = glRenderer();
+  renderer = new THREE.WebGLRenderer({ canvas: $('canvas'), antialias: !gpu.software, preserveDrawingBuffer: true });
+  studio.gl = { renderer: gpu.name, software: gpu.software, antialias: !gpu.software };
   renderer.setPixelRatio(window.devicePixelRatio);
   renderer.setScissorTest(true);
   scene = new THREE.Scene();
@@ -69,26 +133,23 @@ function buildScene(tris) {
   geom.setAttribute('normal', normalAttr);
   geom.setAttribute('color', colourAttr);
   geom.setIndex(index);
-  // The heat map shares positions, normals and triangles; only its colours differ.
+  // The heat map shares positions and normals; it has its own colours, and coarser triangles on a
+  // subset of the vertices (api.heat_map_tris: the small inset draws as fast as that).
   const heatGeom = new THREE.BufferGeometry();
   heatGeom.setAttribute('position', posAttr);
   heatGeom.setAttribute('normal', normalAttr);
   heatGeom.setAttribute('color', heatAttr);
-  heatGeom.setIndex(index);
-  const material = new THREE.MeshStandardMaterial({ vertexColors: true, roughness: 0.75, metalness: 0 });
-  mesh = new THREE.Mesh(geom, material);
-  heatMesh = new THREE.Mesh(heatGeom, material);
+  heatGeom.setIndex(new THREE.BufferAttribute(heatTris, 1));
+  mesh = new THREE.Mesh(geom, litMaterial());
+  heatMesh = new THREE.Mesh(heatGeom, litMaterial());
   scene.add(mesh);
   heatScene.add(heatMesh);
 
-  const dot = (colour, r) => new THREE.Mesh(new THREE.SphereGeometry(r, 16, 12),
-    new THREE.MeshBasicMaterial({ color: colour, depthTest: false, transparent: true, opacity: 0.9 }));
-  marker = dot(0x1565c0, 1.3);
-  mirrorMarker = dot(0x64b5f6, 1.1);
-  targetMarker = dot(0xd81b60, 1.3);
-  dragLine = new THREE.Line(new THREE.BufferGeometry().setFromPoints([new THREE.Vector3(), new THREE.Vector3()]),
-    new THREE.LineBasicMaterial({ color: 0xd81b60, depthTest: false }));
-  for (const o of [marker, mirrorMarker, targetMarker, dragLine]) { o.visible = false; o.renderOrder = 10; scene.add(o); }
+  marker = dot('#1565c0', 1.3);
+  mirrorMarker = dot('#64b5f6', 1.1);
+  targetMarker = dot('#d81b60', 1.3);
+  dragLine = { visible: false, a: new THREE.Vector3(), b: new THREE.Vector3(),
+    el: svgChild('line', { stroke: '#d81b60' }) };
 
   const canvas = $('canvas');
   // Registered before OrbitControls' own listener, so a press on the face can turn it off first.
@@ -99,6 +160,49 @@ function buildScene(tris) {
   controls = new OrbitControls(camera, canvas);
   controls.addEventListener('change', requestRender);
   new ResizeObserver(resize).observe($('view'));
+}
+
+// --- the markers: SVG over the canvas ----------------------------------------------------------
+// A marker is a sphere of `mm` radius at `position`, drawn always in front (as a disc of its
+// projected size); moving one redraws only the SVG, not the face.
+
+function svgChild(tag, attrs) {
+  const el = document.createElementNS(SVG_NS, tag);
+  for (const [k, v] of Object.entries(attrs)) el.setAttribute(k, v);
+  el.style.display = 'none';
+  $('marks').appendChild(el);
+  return el;
+}
+
+function dot(colour, mm) {
+  return { visible: false, position: new THREE.Vector3(), mm,
+    el: svgChild('circle', { fill: colour, 'fill-opacity': 0.9 }) };
+}
+
+const _p = new THREE.Vector3();
+function toScreen(v) { // canvas CSS pixels from the top left
+  _p.copy(v).project(camera);
+  const c = $('canvas');
+  return [(_p.x + 1) / 2 * c.clientWidth, (1 - _p.y) / 2 * c.clientHeight];
+}
+
+function drawMarks() {
+  camera.updateMatrixWorld();
+  const h = $('canvas').clientHeight, focal = h / 2 / Math.tan(THREE.MathUtils.degToRad(camera.fov / 2));
+  for (const m of [marker, mirrorMarker, targetMarker]) {
+    m.el.style.display = m.visible ? '' : 'none';
+    if (!m.visible) continue;
+    const [x, y] = toScreen(m.position);
+    const depth = -_p.copy(m.position).applyMatrix4(camera.matrixWorldInverse).z;
+    m.el.setAttribute('cx', x.toFixed(1));
+    m.el.setAttribute('cy', y.toFixed(1));
+    m.el.setAttribute('r', Math.max(1, m.mm * focal / Math.max(depth, 1e-6)).toFixed(1));
+  }
+  dragLine.el.style.display = dragLine.visible ? '' : 'none';
+  if (dragLine.visible) {
+    const [x1, y1] = toScreen(dragLine.a), [x2, y2] = toScreen(dragLine.b);
+    Object.entries({ x1, y1, x2, y2 }).forEach(([k, v]) => dragLine.el.setAttribute(k, v.toFixed(1)));
+  }
 }
 
 function fitCamera() {
@@ -127,11 +231,16 @@ function insetRect() { // the heat map's viewport, CSS pixels from the bottom le
   return { x: w - iw - 8, y: 24, w: iw, h: iw };
 }
 
-let renderQueued = false;
+let renderQueued = 0; // the requestAnimationFrame id of a queued render (0: none)
 function requestRender() {
-  if (renderQueued) return;
-  renderQueued = true;
-  requestAnimationFrame(() => { renderQueued = false; render(); });
+  if (!renderQueued) renderQueued = requestAnimationFrame(() => { renderQueued = 0; render(); });
+}
+
+// Draw now instead of at the next animation frame (a new mesh arrived): the draw is then under way
+// when the compositor takes the next frame, not started in it.
+function renderNow() {
+  if (renderQueued) { cancelAnimationFrame(renderQueued); renderQueued = 0; }
+  render();
 }
 
 function render() {
@@ -139,6 +248,7 @@ function render() {
   renderer.setViewport(0, 0, w, h);
   renderer.setScissor(0, 0, w, h);
   renderer.render(scene, camera);
+  drawMarks(); // the camera may have moved
   const showHeat = $('show-heat').checked;
   $('heat-label').style.display = showHeat ? '' : 'none';
   if (showHeat) {
@@ -205,7 +315,6 @@ function applyFrame(buf) {
   studio.state = state;
   showState(state);
   placeMarkers();
-  requestRender();
 }
 
 function fmt(x, digits = 2) { return x === null || x === undefined ? '–' : Number(x).toFixed(digits); }
@@ -310,12 +419,12 @@ function select(i) {
 function placeMarkers() {
   const i = studio.selected;
   marker.visible = i !== null;
-  if (i === null) { mirrorMarker.visible = false; requestRender(); return; }
+  if (i === null) { mirrorMarker.visible = false; drawMarks(); return; }
   vertexPos(i, marker.position);
   const m = template.mirror ? template.mirror[i] : i;
   mirrorMarker.visible = $('symmetric').checked && m !== i;
   if (mirrorMarker.visible) vertexPos(m, mirrorMarker.position);
-  requestRender();
+  drawMarks();
 }
 
 let drag = null;
@@ -348,10 +457,11 @@ function onPointerMove(ev) {
   drag.d = [p.x - drag.start.x, p.y - drag.start.y, p.z - drag.start.z];
   targetMarker.position.copy(p);
   targetMarker.visible = true;
-  dragLine.geometry.setFromPoints([drag.start, p]);
+  dragLine.a.copy(drag.start);
+  dragLine.b.copy(p);
   dragLine.visible = true;
   ['dx', 'dy', 'dz'].forEach((id, k) => { $(id).value = drag.d[k].toFixed(2); });
-  requestRender();
+  drawMarks();
 }
 
 function hover(ev) {
@@ -366,49 +476,86 @@ function hover(ev) {
   box.style.display = 'block';
 }
 
+function hideDragMarks() { targetMarker.visible = false; dragLine.visible = false; drawMarks(); }
+
 function onPointerUp(ev) {
   if (!drag) return;
   const d = drag;
   drag = null;
   controls.enabled = true;
-  targetMarker.visible = false;
-  dragLine.visible = false;
-  requestRender();
-  if (d.moved) sendEdit(d.vertex, d.d);
+  // After a drag the target and its line stay on screen while the edit is solved, until the
+  // edited face is drawn.
+  if (d.moved && !studio.busy) { sendEdit(d.vertex, d.d); return; }
+  hideDragMarks();
 }
 
 // --- edits and the other requests ---------------------------------------------------------------
 
+// The latest frame's times: read (performance.now when its bytes were in), apply_ms (reading it,
+// normals, heat colours, the panel), render_ms (issuing the draw calls) and server_ms (the server's
+// time answering, from its Server-Timing header).
+const lastFrame = {};
+
 async function frameRequest(path, body) {
   if (studio.busy) return;
   studio.busy = true;
-  $('busy').hidden = false;
+  const label = setTimeout(() => { $('busy').hidden = false; }, BUSY_LABEL_MS);
   try {
     const r = await api(path, body);
-    applyFrame(await r.arrayBuffer());
+    const buf = await r.arrayBuffer();
+    lastFrame.read = performance.now();
+    const dur = /dur=([0-9.]+)/.exec(r.headers.get('Server-Timing') || '');
+    lastFrame.server_ms = dur ? Number(dur[1]) : null;
+    targetMarker.visible = dragLine.visible = false; // a drag's marks go with the face they were on
+    applyFrame(buf);
+    const t = performance.now();
+    renderNow();
+    lastFrame.apply_ms = t - lastFrame.read;
+    lastFrame.render_ms = performance.now() - t;
     return true;
   } catch (e) {
+    hideDragMarks();
     say(e.message, 'error');
     return false;
   } finally {
     studio.busy = false;
+    clearTimeout(label);
     $('busy').hidden = true;
   }
 }
 
+// The time from a release (or Apply) to the edited face on screen, kept in studio.latencies (ms
+// from t0; benchmarks/studio_latency.py reads them): response (the frame's bytes read), server and
+// solver (the server's time answering and its solver's), apply and render (in the page: reading
+// the frame, normals, heat colours, the panel; issuing the draw calls), drawn (the GPU has drawn
+// the face), first_frame (the next animation frame begins: the one that takes the canvas to the
+// compositor) and total: the animation frame after that one begins, when the face is on screen.
+// "Drawn" is a 1-pixel readPixels, which returns once the GPU has executed the draw calls: with
+// software GL (SwiftShader) that takes 20-40 ms, during which Chromium goes on beginning animation
+// frames, so a frame callback alone (what this page measured before) can come before the face is
+// drawn; a WebGL fence, the non-blocking way, reports some 20 ms after readPixels returns.
+const PIXEL = new Uint8Array(4);
+
 async function sendEdit(vertex, d) {
-  if (studio.busy) return;
+  if (studio.busy) { hideDragMarks(); return; }
   say('');
   const t0 = performance.now();
   const ok = await frameRequest('/api/edit', { vertex, displacement: d, symmetric: $('symmetric').checked });
   if (!ok) return;
-  const tFrame = performance.now();
-  // The frame was uploaded and a render queued; this callback runs right after that render.
+  const gl = renderer.getContext();
+  gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, PIXEL); // waits for the GPU (see above)
+  const drawn = performance.now();
+  const f = { ...lastFrame };
+  const last = studio.state.edits[studio.state.edits.length - 1];
   requestAnimationFrame(() => {
     const t1 = performance.now();
-    const last = studio.state.edits[studio.state.edits.length - 1];
-    studio.latencies.push({ total_ms: t1 - t0, response_ms: tFrame - t0, solver_ms: last.seconds * 1000 });
-    $('m-latency').textContent = `${Math.round(t1 - t0)} ms`;
+    requestAnimationFrame(() => {
+      const t2 = performance.now();
+      studio.latencies.push({ total_ms: t2 - t0, response_ms: f.read - t0, solver_ms: last.seconds * 1000,
+        server_ms: f.server_ms, apply_ms: f.apply_ms, render_ms: f.render_ms, drawn_ms: drawn - t0,
+        first_frame_ms: t1 - t0 });
+      $('m-latency').textContent = `${Math.round(t2 - t0)} ms`;
+    });
   });
 }
 
@@ -473,8 +620,9 @@ async function main() {
     template = await (await api('/api/template')).json();
     V = template.n_verts;
     for (const [name, v] of Object.entries(template.landmarks)) if (!landmarkOf.has(v)) landmarkOf.set(v, name);
-    const tris = new Uint32Array(await (await api('/api/topology')).arrayBuffer());
-    buildScene(tris);
+    const [tris, heatTris] = await Promise.all(['/api/topology', '/api/heat-topology'].map(
+      async (path) => new Uint32Array(await (await api(path)).arrayBuffer())));
+    buildScene(tris, heatTris);
     paintBase();
     applyFrame(await (await api('/api/frame')).arrayBuffer());
     resize();
