@@ -12,9 +12,11 @@ import shutil
 import socket
 import struct
 import textwrap
+from dataclasses import replace
 
 import numpy as np
 import pytest
+import yaml
 from click.testing import CliRunner
 
 from facegen.commands import main
@@ -189,6 +191,112 @@ def test_a_port_in_use_and_a_missing_model_or_base_exit_2_and_3(tmp_path, kit_di
     assert r.exit_code == 3 and "none.obj" in r.output
     r = CliRunner().invoke(main, ["studio", "--port", "0", "--seed", "1", "--obj", "a.obj"])
     assert r.exit_code == 2 and "--obj" in r.output
+
+
+def save_and_read(server, path):
+    status, _, body = call(server, "POST", "/api/save", {"path": str(path)})
+    assert status == 200, body
+    return yaml.safe_load(path.read_text())
+
+
+def test_new_edits_take_the_recipes_options_and_facegen_edit_reproduces_them(server, recipe, tmp_path, kit_dir):
+    from facegen.shape.problem import EditOptions
+
+    p = tmp_path / "opts.yaml"
+    p.write_text(RECIPE.replace("faces:", "options: {iterations: 20, w_reg: 2.5}\nfaces:"))
+    status, _, body = call(server, "POST", "/api/open", {"recipe": str(p), "face": "head"})
+    assert status == 200, body
+    defaults = EditOptions(iterations=20, w_reg=2.5)
+    assert server.session.applied[0].step.options == EditOptions(iterations=10, w_reg=2.5)  # its own over them
+    status, _, body = call(server, "POST", "/api/edit", {"vertex": "chin", "displacement": [0, -1, 1]})
+    assert status == 200, body
+    assert server.session.applied[1].step.options == defaults  # a new edit: the recipe's defaults
+    saved = tmp_path / "saved.yaml"
+    doc = save_and_read(server, saved)
+    assert doc["options"] == {"iterations": 20, "w_reg": 2.5}  # kept once, at the top
+    edits = doc["faces"][1]["edits"]
+    assert edits[0]["options"] == {"iterations": 10} and "options" not in edits[1]
+    assert parse_recipe(saved, server.session.template).faces[1].edits[1].options == defaults
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["edit", str(saved), "--out", str(out), "--no-pictures", "--src", str(kit_dir)])
+    assert r.exit_code == 0, r.output
+    assert np.abs(read_obj(out / "head" / "head.obj").verts - server.session.verts).max() <= 5.1e-7
+    reopen(server, recipe)
+
+
+FULL_RECIPE = """\
+version: 1
+model: shape-ict
+out: renders/crowd
+seed: 4
+formats: [obj]
+expressions: true
+interior: false
+lods: 3
+hair: {style: short, density: 1.5, grey: 0.25}
+textures: {source: procedural, resolution: 512, psi: 0.75}
+options: {iterations: 12, regularize: false}
+random: {count: 2, temperature: 0.8, parts: {nose: {temperature: 0.5}}}
+faces:
+  - name: other
+    base: {seed: 5, index: 2}
+    texture: {seed: 9}
+    edits:
+      - name: lips
+        options: {scope: global}
+        handles:
+          - {vertex: lip_upper_middle, displacement: [0, 0, 1.5]}
+  - name: head
+    base: {seed: 3}
+    parts: {mouth: {from: other}, eyes: {resample: true}}
+    edits:
+      - name: chin
+        handles:
+          - {vertex: chin, target: [0, -80, 90]}
+"""
+
+
+def test_save_keeps_every_key_and_face_of_the_opened_recipe(server, recipe, tmp_path):
+    p = tmp_path / "full.yaml"
+    p.write_text(FULL_RECIPE)
+    t = server.session.template
+    status, _, body = call(server, "POST", "/api/open", {"recipe": str(p), "face": "head"})
+    assert status == 200, body
+    assert call(server, "POST", "/api/edit", {"vertex": "nose_tip", "displacement": [0, 0, 1]})[0] == 200
+    saved = tmp_path / "elsewhere" / "saved.yaml"  # another folder: the relative 'out' is rebased
+    save_and_read(server, saved)
+    before, after = parse_recipe(p, t), parse_recipe(saved, t)
+    head = after.faces[1]
+    assert [s.name for s in head.edits] == ["chin", "edit 2"] and head.edits[1].options == before.options
+    assert replace(after, file=p, faces=(after.faces[0], replace(head, edits=head.edits[:1]))) == before
+    reopen(server, recipe)
+
+
+def test_a_recipe_names_its_model_the_studio_loads_it_or_says_why_not(server, recipe, tmp_path):
+    shipped = server.session.models.shape.source
+    other = tmp_path / "other-model"
+    shutil.copytree(shipped, other)
+    p = tmp_path / "other.yaml"
+    p.write_text(RECIPE.replace("faces:", f"model: {other}\nfaces:"))
+    state, _, _ = read_frame(call(server, "POST", "/api/open", {"recipe": str(p), "face": "head"})[2],
+                             server.session.template.n_verts)
+    assert state["model"] == str(other) and server.session.models.shape.source == other
+    assert save_and_read(server, tmp_path / "saved.yaml")["model"] == str(other)
+    # A model of another template, a missing one: said with the file, the key and both models.
+    config = json.loads((other / "config.json").read_text())
+    config["template"]["hash"] = "0" * len(config["template"]["hash"])
+    (other / "config.json").write_text(json.dumps(config))
+    reopen(server, recipe)  # no 'model': back on the default one
+    assert server.session.models.shape.source == shipped and server.session.model_name is None
+    before = server.session.version
+    got, _, answer = call(server, "POST", "/api/open", {"recipe": str(p)})
+    message = json.loads(answer)["error"]
+    assert got == 400 and message.startswith(f"{p}: key 'model': ") and "another template" in message
+    assert str(other) in message and str(shipped) in message
+    p.write_text(RECIPE.replace("faces:", f"model: {tmp_path / 'nope'}\nfaces:"))
+    got, _, answer = call(server, "POST", "/api/open", {"recipe": str(p)})
+    assert got == 404 and json.loads(answer)["error"].startswith(f"{p}: key 'model': ")
+    assert server.session.version == before and server.session.models.shape.source == shipped
 
 
 # --- the page in headless Chromium ------------------------------------------------------------------

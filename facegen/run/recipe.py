@@ -160,6 +160,7 @@ class Recipe:
     interior: bool | None = None  # None: on for the ICT template, off for a studio template
     lods: int = 0  # levels of detail written, LOD 0 included (0 and 1: the full head only)
     hair: HairSetting | None = None  # None: the default (HAIR_DEFAULT, on complete heads)
+    options: EditOptions = EditOptions()  # the top-level 'options': each edit's are these and its own
 
     @property
     def count(self) -> int:
@@ -440,7 +441,7 @@ def parse_recipe(path, template: Template, *, out: str | Path | None = None, see
         kw["random_count"] = _option(count, "--count", MAX_RANDOM_COUNT)
     if seed is not None:
         kw["seed"] = _option(seed, "--seed", MAX_SEED)
-    recipe = Recipe(Path(path), model, out_path, tuple(faces), **kw)
+    recipe = Recipe(Path(path), model, out_path, tuple(faces), options=defaults, **kw)
     if recipe.count == 0:
         doc.fail("the recipe makes nothing: list 'faces' or give 'random: {count: N}'")
     return recipe

@@ -23,7 +23,7 @@ import mimetypes
 import struct
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..core.errors import BadInputError, FacegenError, MissingInputError, WriteError
+from ..run.heads import Models
 from ..run.recipe import parse_recipe
 from ..shape.problem import Handle
 from .recipe_yaml import handle_dict, recipe_text, vertex_label, write_recipe
@@ -306,25 +307,37 @@ def post_open(session: Session, body: dict) -> Response:
     face = body.get("face")
     if face is not None and not isinstance(face, str):
         raise BadInputError(f"expected a face name, got {json.dumps(face)[:80]}", key="face")
-    session.open(open_recipe(session, path, face or None))
+    document, models = open_recipe(session, path, face or None)
+    session.open(document, models, document.recipe.model)  # models None (--model): the loaded ones
     return frame(session)
 
 
-def open_recipe(session: Session, path: Path, face: str | None) -> Document:
-    """The document of a recipe file: parsed against the session's template (its model must be
-    the session's: the studio has one model loaded)."""
+def open_recipe(session: Session, path: Path, face: str | None) -> tuple[Document, Models | None]:
+    """The document of a recipe file, parsed against the session's template, and the models to
+    replay it with: the recipe's own model (no 'model': the default), as `facegen edit` runs it,
+    loaded (~0.4 s) where it is not the one loaded; None with --model, which overrides a recipe's
+    as `facegen edit --model` does. A model of another template is refused: the page has one."""
     from ..io.modelstore import resolve_model
     from ..run.recipe import recipe_model
-    from ..shape.load import DEFAULT_SHAPE_MODEL
+    from ..shape.load import DEFAULT_SHAPE_MODEL, load_shape_model
 
-    wanted = recipe_model(path)
-    if wanted is not None and not session.model_override:
-        here = Path(session.models.shape.source).absolute()
-        if resolve_model(wanted, DEFAULT_SHAPE_MODEL).absolute() != here:
-            raise BadInputError(f"the recipe asks for model '{wanted}'; this studio runs {here}: start "
-                                f"`facegen studio {path}` to use its model", path=path, key="model")
+    models = None
+    if not session.model_override:
+        wanted = recipe_model(path)
+        here = Path(session.models.shape.source)
+        try:
+            folder = resolve_model(wanted, DEFAULT_SHAPE_MODEL)
+            models = session.models
+            if folder.resolve() != here.resolve():
+                models = replace(models, shape=load_shape_model(folder, session.template))
+        except FacegenError as e:
+            if e.key == "template.hash":
+                raise BadInputError(f"the recipe's model '{wanted}' is made for another template than this "
+                                    f"studio's model {here} (the page shows one template): start `facegen "
+                                    f"studio {path}` to edit with it", path=path, key="model") from None
+            raise type(e)(str(e), path=path, key="model") from None  # a missing one stays 404
     recipe = parse_recipe(path, session.template)
-    return Document(recipe, face_index(recipe, face))
+    return Document(recipe, face_index(recipe, face)), models
 
 
 Handler = Callable[[Session, dict], Response]

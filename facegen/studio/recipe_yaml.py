@@ -14,8 +14,9 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from ..hair.styles import NONE, HairSetting
 from ..io.atomic import atomic_write_bytes
-from ..run.recipe import FORMATS, RECIPE_VERSION, BaseFace, EditStep, PartControl, Recipe, Textures
+from ..run.recipe import FORMATS, OPTION_KEYS, RECIPE_VERSION, BaseFace, EditStep, PartControl, Recipe, Textures
 from ..shape.problem import EditOptions, Handle
 
 if TYPE_CHECKING:
@@ -58,11 +59,10 @@ def _parts(parts: tuple[tuple[str, PartControl], ...], folder: Path) -> dict:
     return out
 
 
-def _options(options: EditOptions) -> dict:
-    """The options that differ from the defaults (a recipe's missing key is the default)."""
-    default = EditOptions()
-    return {k: getattr(options, k) for k in ("iterations", "lr", "w_reg", "scope", "regularize", "solver")
-            if getattr(options, k) != getattr(default, k)}
+def _options(options: EditOptions, default: EditOptions = EditOptions()) -> dict:
+    """The options that differ from ``default`` (a missing key: the recipe's top-level options for
+    an edit, the schema's defaults for those)."""
+    return {k: getattr(options, k) for k in OPTION_KEYS if getattr(options, k) != getattr(default, k)}
 
 
 def vertex_label(template: Template, vertex: int | str) -> int | str:
@@ -85,9 +85,9 @@ def handle_dict(template: Template, h: Handle) -> dict:
     return row
 
 
-def _edit(template: Template, step: EditStep) -> dict:
+def _edit(template: Template, step: EditStep, defaults: EditOptions) -> dict:
     row: dict[str, Any] = {"name": step.name}
-    opts = _options(step.options)
+    opts = _options(step.options, defaults)
     if opts:
         row["options"] = opts
     row["handles"] = [handle_dict(template, h) for h in step.handles]
@@ -100,6 +100,14 @@ def _textures(t: Textures) -> dict | bool:
     default = Textures()
     return {k: getattr(t, k) for k in ("source", "model", "upscaler", "resolution", "psi")
             if getattr(t, k) != getattr(default, k)}
+
+
+def _hair(h: HairSetting) -> dict | bool:
+    """``true`` for the default setting written out (its items' specs differ from no 'hair' key's)."""
+    if h == HairSetting(NONE):
+        return False
+    default = HairSetting()
+    return {k: getattr(h, k) for k in ("style", "density", "grey") if getattr(h, k) != getattr(default, k)} or True
 
 
 def recipe_document(recipe: Recipe, template: Template, path: Path, model: str | None) -> dict:
@@ -118,10 +126,17 @@ def recipe_document(recipe: Recipe, template: Template, path: Path, model: str |
         doc["expressions"] = True
     if recipe.interior is not None:
         doc["interior"] = recipe.interior
+    if recipe.lods:
+        doc["lods"] = recipe.lods
+    if recipe.hair is not None:
+        doc["hair"] = _hair(recipe.hair)
     textures = _textures(recipe.textures)
     if textures != {}:
         doc["textures"] = textures
-    if recipe.random_count:
+    options = _options(recipe.options)
+    if options:
+        doc["options"] = options
+    if recipe.random_count or recipe.random_temperature != 1.0 or recipe.random_parts:  # 'count: 0' too
         rnd: dict[str, Any] = {"count": recipe.random_count}
         if recipe.random_temperature != 1.0:
             rnd["temperature"] = recipe.random_temperature
@@ -136,7 +151,7 @@ def recipe_document(recipe: Recipe, template: Template, path: Path, model: str |
         if f.texture is not None:
             row["texture"] = {"seed": f.texture[0], "index": f.texture[1]}
         if f.edits:
-            row["edits"] = [_edit(template, s) for s in f.edits]
+            row["edits"] = [_edit(template, s, recipe.options) for s in f.edits]
         faces.append(row)
     doc["faces"] = faces
     return doc

@@ -76,12 +76,6 @@ class Document:
     index: int
 
 
-# A drag is solved with the interactive solver (facegen/shape/localedit.py), the batch default
-# too: it caches the face's activations and Jacobian across the drags of one face. A saved recipe
-# names the solver only where it is not the default, so `facegen edit` computes the same meshes.
-DRAG_SOLVER = "local"
-
-
 class Session:
     """The face being edited. Thread-safe: the server's request threads share one session and
     the lock serializes every change (an edit runs while the lock is held)."""
@@ -156,10 +150,12 @@ class Session:
     # --- changes --------------------------------------------------------------------------------
 
     def apply(self, handles: list[Handle], name: str | None = None, options: EditOptions | None = None) -> Applied:
-        """Apply one edit to the current face (the redo list is dropped, as in any editor)."""
+        """Apply one edit to the current face (the redo list is dropped, as in any editor). Its
+        options default to the recipe's top-level ones, as `facegen edit` reads an edit without its
+        own (so Save writes none for it); without those, the interactive solver `local`."""
         with self.lock:
             name = name or f"edit {len(self.applied) + 1}"
-            step = EditStep(name, tuple(handles), options or EditOptions(solver=DRAG_SOLVER))
+            step = EditStep(name, tuple(handles), options or self.document.recipe.options)
             with item_threads():
                 applied = self._compute(self.z, self.verts, step)
             self.applied.append(applied)
@@ -181,10 +177,19 @@ class Session:
             self.applied.append(self.undone.pop())
             self.version += 1
 
-    def open(self, document: Document) -> None:
-        """Open another face (a recipe's, or a new base) and replay its edits."""
+    def open(self, document: Document, models: Models | None = None, model_name: str | None = None) -> None:
+        """Open another face (a recipe's, or a new base) and replay its edits; with ``models`` (a
+        recipe's own model, ``model_name`` as the recipe names it), on them. All or nothing: a failed
+        replay leaves the previous face and models."""
         with self.lock:
-            self._open(document)
+            before = self.models, self.model_name
+            if models is not None:
+                self.models, self.model_name = models, model_name
+            try:
+                self._open(document)
+            except BaseException:
+                self.models, self.model_name = before
+                raise
             self.saved_to = None
 
     def document_now(self) -> Recipe:
