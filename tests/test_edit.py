@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 from synthetic import tiny_trained_model
 
 from facegen.core.errors import BadInputError
@@ -124,3 +125,34 @@ def test_chained_edits_keep_earlier_handles_in_place(tiny_model, solver):
     drift_loose = np.linalg.norm(loose[1].verts[v] - loose[0].verts[v])
     assert kept[1].pin_drift < 0.5 * drift_loose
     assert kept[1].residual < 1.5
+
+
+def test_default_solver_on_the_shipped_model_is_no_worse_than_adam(template):
+    """The default `local` solver on the shipped model: three mirrored drags (a hand-made
+    subset of benchmarks/edit_quality.py) end at most 2 % above the thesis's 50 Adam
+    iterations' eq. 2.7 loss, with less movement outside the part, only the dragged part's
+    sub-latent changed."""
+    from facegen.shape.load import load_shape_model
+
+    model = load_shape_model("shape-ict", template)
+    z = (0.5 * np.random.default_rng(0).normal(size=model.config.latent_size)).astype(np.float32)
+    with torch.no_grad():
+        face0 = model.decode(torch.as_tensor(z)[None])[0].numpy().astype(np.float64)
+    for name, d in [("mouth_corner_left", (1.5, 1.0, 2.0)), ("eye_left_outer_corner", (1.0, 1.5, 0.0)),
+                    ("nostril_left_outer", (3.0, 0.0, 0.0))]:
+        handles = [Handle(name, displacement=d, symmetric=True)]
+        local = edit(model, template, z, handles, EditOptions())
+        adam = edit(model, template, z, handles, EditOptions(solver="adam"))
+        assert local.parts == adam.parts
+        assert _eq27(local, face0) <= 1.02 * _eq27(adam, face0)
+        assert local.delta_out <= adam.delta_out and local.residual <= adam.residual
+        part = model.config.part_slices()[template.parts.index(local.parts[0])]
+        changed = np.nonzero(local.z != z)[0]
+        assert changed.size and changed.min() >= part.start and changed.max() < part.stop
+
+
+def _eq27(result, face0, w_reg=3.0):
+    others = np.ones(len(face0), bool)
+    others[result.vertices] = False
+    return float(np.linalg.norm(result.verts[result.vertices] - result.targets, axis=1).mean()
+                 + w_reg * np.abs(result.verts[others] - face0[others]).mean())
