@@ -140,6 +140,8 @@ def test_parameter_gan_trains_resumes_and_samples(template, tmp_path):
     assert r["kimg"] == 0.008
     G = load_texture_gan(tmp_path / "run")
     assert G.cfg.output == "skin-params" and G.inside.sum() > 0
+    # the training maps' parameter range is recorded and kept across the resume
+    assert G.cfg.param_range is not None and len(G.cfg.param_range.lo) == 10
     x = sample_encoded(G, 2, 0)
     assert x.shape == (2, 32, 64, 3)
     with pytest.raises(BadInputError) as e:

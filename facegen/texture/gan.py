@@ -46,6 +46,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..core.errors import BadInputError
+from .skinparams import ParamRange, bound_params
 
 LRELU_GAIN = math.sqrt(2.0)
 
@@ -70,6 +71,10 @@ class GanConfig:
                       :mod:`facegen.texture.skinparams`, which its decoder turns into colour
     channels:         image channels (3 for "rgb", 10 for "skin-params")
     decode_scale:     "skin-params": the colour atlas is decoded at this multiple of the size
+    param_range:      "skin-params": the training maps' range (skinparams.ParamRange, JSON in
+                      config.json), which the synthesis output is bounded to
+                      (skinparams.bound_params); None (absent from the JSON, as in models saved
+                      before it existed): unbounded, but for the decoder's clamp to [-1, 1]
     """
 
     height: int = 128
@@ -86,8 +91,13 @@ class GanConfig:
     output: str = "rgb"
     channels: int = 3
     decode_scale: int = 1
+    param_range: ParamRange | None = None
 
     def __post_init__(self):
+        if self.param_range is not None and not isinstance(self.param_range, ParamRange):
+            object.__setattr__(self, "param_range", ParamRange.from_json(self.param_range))
+        if self.param_range is not None and self.output != "skin-params":
+            raise BadInputError("a parameter range needs output 'skin-params'", key="param_range")
         if self.output not in ("rgb", "skin-params"):
             raise BadInputError(f"expected output 'rgb' or 'skin-params', got {self.output!r}", key="output")
         want = 3 if self.output == "rgb" else 10
@@ -128,7 +138,12 @@ class GanConfig:
         return max(1, min(self.channel_max, self.channel_base // h))
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        """The JSON of config.json's "gan"; ``param_range`` only when set, so that a config
+        without it (and a run's saved architecture, which resuming compares) stays as it was."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "param_range"}
+        if self.param_range is not None:
+            out["param_range"] = self.param_range.to_json()
+        return out
 
     @classmethod
     def from_json(cls, d: dict, path=None) -> GanConfig:
@@ -136,6 +151,9 @@ class GanConfig:
         extra = sorted(set(d) - fields)
         if extra:
             raise BadInputError(f"unknown key in the GAN architecture: {extra[0]}", path=path, key=f"gan.{extra[0]}")
+        d = dict(d)
+        if d.get("param_range") is not None:
+            d["param_range"] = ParamRange.from_json(d["param_range"], path=path)
         return cls(**d)
 
 
@@ -370,7 +388,10 @@ class Generator(nn.Module):
             x, img = b(x, img, ws[:, w_index: w_index + b.num_conv + 1], noises)
             layer += b.num_conv
             w_index += b.num_conv
-        return img + self.base if self.cfg.mean_base else img
+        img = img + self.base if self.cfg.mean_base else img
+        if self.cfg.param_range is not None:  # the training maps' range (elementwise per item: batch-independent)
+            img = bound_params(img, self.cfg.param_range, self.inside > 0.5)
+        return img
 
     def forward(self, z, psi: float = 1.0, noise=None, update_avg_beta: float | None = None):
         """z: (N, z_dim) -> (N, 3, height, width)."""

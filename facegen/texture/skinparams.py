@@ -33,11 +33,21 @@ forehead, the typical melanin there (a prior, so that dark hair is not read as d
 hair colour that best explains the scalp, then per texel the hair opacity (21 levels), melanin
 and hemoglobin minimizing CIELAB error + a melanin prior + a small hair cost; the residual takes
 what is left, so ``decode(fit_params(x))`` gives ``x`` back (within the residual's bound).
+
+Range (:func:`fit_param_range`, :func:`bound_params`; a generator's ``GanConfig.param_range``):
+the [-1, 1] above is the decoder's nominal range, wider than what the training maps use. An
+under-trained generator's far latents left it *jointly* (issue 20's near-white maps: lowest
+melanin with almost no haemoglobin and a pheomelanin-rich blend, each alone within range, a
+combination no training map has — light skin always shows blood). The range records per
+channel the training texels' 0.1 / 99.9 % quantiles and, as piecewise-linear tables, melanin's
+range given the pigment blend and haemoglobin's given melanin; the generator's output is kept
+to it with a smooth knee (identity inside, at most ``knee`` beyond).
 """
 
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -198,6 +208,205 @@ def decode_numpy(params: np.ndarray, inside: np.ndarray | None = None, size=None
         t = decode(torch.from_numpy(np.ascontiguousarray(params, np.float32))[None],
                    None if inside is None else torch.from_numpy(np.asarray(inside)), size)
     return t[0].permute(1, 2, 0).numpy()
+
+
+# --------------------------------------------------------------------------------------------
+# The range the training maps occupy (a generator's output is bounded to it)
+
+
+@dataclass(frozen=True)
+class RangeCondition:
+    """Range of ``channel`` given the value of channel ``given``: [lo, hi] piecewise linear over
+    ``knots`` (constant beyond them), in model values. A per-map ``given`` (channels 6-9) is
+    taken as its per-map value (the mean over the islands, as the decoder takes it)."""
+
+    channel: str
+    given: str
+    knots: tuple[float, ...]
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+
+    def to_json(self) -> dict:
+        return {"channel": self.channel, "given": self.given, "knots": [round(float(v), 5) for v in self.knots],
+                "lo": [round(float(v), 5) for v in self.lo], "hi": [round(float(v), 5) for v in self.hi]}
+
+
+@dataclass(frozen=True)
+class ParamRange:
+    """Where the training maps' fitted parameters lie (:func:`fit_param_range`), model values.
+
+    lo, hi:      per channel (CHANNELS order), the ``quantiles`` of the training texels
+    knee:        width (model units) of the smooth saturation outside each bound
+                 (:func:`soft_clamp`): identity on [lo, hi], never more than ``knee`` beyond
+    conditions:  ranges of one channel given another (:class:`RangeCondition`), applied in order
+                 after the per-channel bounds: the training maps' joint range, which the
+                 per-channel ranges miss (light skin always has blood in it; see bound_params)
+    """
+
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    knee: float = 0.02
+    quantiles: tuple[float, float] = (0.001, 0.999)
+    conditions: tuple[RangeCondition, ...] = ()
+
+    def to_json(self) -> dict:
+        return {"quantiles": [float(q) for q in self.quantiles], "knee": float(self.knee),
+                "lo": [round(float(v), 5) for v in self.lo], "hi": [round(float(v), 5) for v in self.hi],
+                "conditions": [c.to_json() for c in self.conditions]}
+
+    @classmethod
+    def from_json(cls, d, path=None, key: str = "gan.param_range") -> ParamRange:
+        def bad(msg: str, k: str = ""):
+            return BadInputError(msg, path=path, key=key + (f".{k}" if k else ""))
+
+        if not isinstance(d, dict):
+            raise bad(f"expected an object, got {type(d).__name__}")
+        extra = sorted(set(d) - {"quantiles", "knee", "lo", "hi", "conditions"})
+        if extra:
+            raise bad(f"unknown key in the parameter range: {extra[0]}", extra[0])
+
+        def floats(v, k: str, n: int | None = None) -> tuple[float, ...]:
+            if not isinstance(v, (list, tuple)) or not all(isinstance(x, (int, float)) and np.isfinite(x) for x in v):
+                raise bad("expected a list of finite numbers", k)
+            if n is not None and len(v) != n:
+                raise bad(f"expected {n} values, got {len(v)}", k)
+            return tuple(float(x) for x in v)
+
+        for k in ("lo", "hi"):
+            if k not in d:
+                raise bad(f"missing key {k}", k)
+        lo, hi = floats(d["lo"], "lo", N_CHANNELS), floats(d["hi"], "hi", N_CHANNELS)
+        if any(not -1.0 <= a <= b <= 1.0 for a, b in zip(lo, hi)):
+            raise bad("expected -1 <= lo <= hi <= 1 per channel", "lo")
+        knee = d.get("knee", 0.02)
+        if not isinstance(knee, (int, float)) or not 0.0 <= knee <= 1.0:
+            raise bad(f"expected a knee in [0, 1], got {knee!r}", "knee")
+        quantiles = floats(d.get("quantiles", (0.001, 0.999)), "quantiles", 2)
+        conds = []
+        raw = d.get("conditions", [])
+        if not isinstance(raw, (list, tuple)):
+            raise bad("expected a list", "conditions")
+        for j, c in enumerate(raw):
+            k = f"conditions[{j}]"
+            if not isinstance(c, dict) or sorted(c) != ["channel", "given", "hi", "knots", "lo"]:
+                raise bad("expected an object with channel, given, knots, lo, hi", k)
+            if c["channel"] not in CHANNELS or c["given"] not in CHANNELS or c["channel"] == c["given"]:
+                raise bad(f"expected two different channels of {list(CHANNELS)}", k)
+            knots = floats(c["knots"], k + ".knots")
+            n = len(knots)
+            clo, chi = floats(c["lo"], k + ".lo", n), floats(c["hi"], k + ".hi", n)
+            if n < 1 or any(b <= a for a, b in zip(knots[:-1], knots[1:])):
+                raise bad("expected at least one knot, increasing", k + ".knots")
+            if any(not a <= b for a, b in zip(clo, chi)):
+                raise bad("expected lo <= hi at every knot", k + ".lo")
+            conds.append(RangeCondition(c["channel"], c["given"], knots, clo, chi))
+        return cls(lo, hi, float(knee), (quantiles[0], quantiles[1]), tuple(conds))
+
+
+DEFAULT_CONDITIONS = (("log_melanin", "eumelanin_fraction"), ("log_hemoglobin", "log_melanin"))
+
+
+def soft_clamp(x: torch.Tensor, lo, hi, knee: float) -> torch.Tensor:
+    """x (tensor) kept to [lo, hi] (tensors broadcasting with x, or floats) with a smooth edge:
+    identity on [lo, hi] itself; beyond a bound b a tanh knee b ± k tanh(|x - b| / k), slope 1
+    at b, that never passes b ± k, with k = min(knee, distance from b to the model's limit ±1),
+    then a hard clamp to [lo - k, hi + k] so that rounding cannot pass it either.
+
+    So values in the range are exactly unchanged (the training maps' own values, which often sit
+    exactly at a bound: no hair, no grey, the fit's extreme pigment levels) and no value leaves
+    the range by more than ``knee``; a bound at ±1 is a hard clamp, as the decoder's."""
+    lo = torch.as_tensor(lo, dtype=x.dtype)
+    hi = torch.as_tensor(hi, dtype=x.dtype)
+    kn = torch.as_tensor(float(knee), dtype=x.dtype)
+    k_top = torch.clamp(torch.minimum(kn, 1.0 - hi), min=0.0)
+    k_bottom = torch.clamp(torch.minimum(kn, lo + 1.0), min=0.0)
+    y = torch.where(x > hi, hi + k_top * torch.tanh((x - hi) / k_top.clamp(min=1e-12)), x)
+    y = torch.where(x < lo, lo - k_bottom * torch.tanh((lo - x) / k_bottom.clamp(min=1e-12)), y)
+    return torch.maximum(torch.minimum(y, hi + k_top), lo - k_bottom)
+
+
+def _interp(x: torch.Tensor, knots, values) -> torch.Tensor:
+    """Piecewise linear ``values`` over ``knots`` at x, constant beyond (elementwise, differentiable)."""
+    out = torch.full_like(x, float(values[0]))
+    for j in range(len(knots) - 1):
+        dk = float(knots[j + 1] - knots[j])
+        slope = float(values[j + 1] - values[j]) / dk
+        if slope:
+            out = out + slope * torch.clamp(x - float(knots[j]), 0.0, dk)
+    return out
+
+
+def bound_params(params: torch.Tensor, rng: ParamRange, inside: torch.Tensor | None = None) -> torch.Tensor:
+    """Parameter maps (N, 10, h, w), model values -> the same bounded to ``rng``, the training
+    maps' range: each channel to [lo, hi], then each condition's channel to its range given its
+    ``given`` channel (a per-map one at its per-map value over ``inside``, as the decoder reads it).
+
+    Elementwise per item (per-map values: per item), so an item's bytes do not depend on its
+    batch. Values inside the range are unchanged; none leaves it by more than ``knee``
+    (:func:`soft_clamp`), nor [-1, 1].
+    """
+    if params.ndim != 4 or params.shape[1] != N_CHANNELS:
+        raise BadInputError(f"expected parameter maps (N, {N_CHANNELS}, h, w), got {tuple(params.shape)}", key="params")
+    lo = torch.tensor(rng.lo, dtype=params.dtype)[None, :, None, None]
+    hi = torch.tensor(rng.hi, dtype=params.dtype)[None, :, None, None]
+    chans = list(soft_clamp(params, lo, hi, rng.knee).unbind(1))
+    for c in rng.conditions:
+        gi, ci = CHANNELS.index(c.given), CHANNELS.index(c.channel)
+        g = chans[gi]
+        if PER_MAP.start <= gi < PER_MAP.stop:
+            m = torch.ones(g.shape[1:], dtype=g.dtype) if inside is None else inside.to(g.dtype)
+            g = ((g * m).sum((1, 2)) / m.sum().clamp(min=1))[:, None, None].expand_as(chans[ci])
+        chans[ci] = soft_clamp(chans[ci], _interp(g, c.knots, c.lo), _interp(g, c.knots, c.hi), rng.knee)
+    return torch.stack(chans, 1)
+
+
+def fit_param_range(stack: np.ndarray, inside: np.ndarray | None = None, *, quantiles=(0.001, 0.999),
+                    knee: float = 0.02, conditions=DEFAULT_CONDITIONS, knots: int = 21,
+                    min_count: int = 200, max_texels: int = 2_000_000) -> ParamRange:
+    """The range fitted parameter maps (N, 10, h, w) occupy, over their ``inside`` texels (h, w).
+
+    Per channel the ``quantiles`` over all texels of all maps; per condition (channel, given),
+    at ``knots`` evenly over the given channel's range, the quantiles of the channel over the
+    texels whose given value is within one knot spacing (knots with under ``min_count`` such
+    texels take their neighbours' values, linearly), clipped into the channel's own range.
+    Texels are subsampled evenly to at most ``max_texels`` per channel.
+    """
+    x = np.asarray(stack, np.float32)
+    if x.ndim != 4 or x.shape[1] != N_CHANNELS:
+        raise BadInputError(f"expected parameter maps (N, {N_CHANNELS}, h, w), got {x.shape}", key="stack")
+    sel = np.ones(x.shape[2:], bool) if inside is None else np.asarray(inside, bool)
+    flat = x[:, :, sel]  # (N, C, T)
+    per_map = flat[:, PER_MAP].mean(2, keepdims=True)
+    n, _, t = flat.shape
+    pick = np.linspace(0, n * t - 1, min(n * t, max_texels)).astype(np.int64)
+    chan = flat.transpose(1, 0, 2).reshape(N_CHANNELS, -1)[:, pick]
+    maps = np.repeat(per_map, t, 2).transpose(1, 0, 2).reshape(PER_MAP.stop - PER_MAP.start, -1)[:, pick]
+    q0, q1 = float(quantiles[0]), float(quantiles[1])
+    lo = np.clip(np.quantile(chan, q0, axis=1), -1, 1)
+    hi = np.clip(np.quantile(chan, q1, axis=1), -1, 1)
+    conds = []
+    for name, given in conditions:
+        ci, gi = CHANNELS.index(name), CHANNELS.index(given)
+        g = maps[gi - PER_MAP.start] if PER_MAP.start <= gi < PER_MAP.stop else chan[gi]
+        ks = np.linspace(lo[gi], hi[gi], knots) if hi[gi] > lo[gi] else np.array([lo[gi]])
+        h = (ks[1] - ks[0]) if len(ks) > 1 else 1.0
+        qlo, qhi = np.full(len(ks), np.nan), np.full(len(ks), np.nan)
+        for j, k in enumerate(ks):
+            v = chan[ci][np.abs(g - k) <= h * (1 + 1e-6)]
+            if len(v) >= min_count:
+                qlo[j], qhi[j] = np.quantile(v, q0), np.quantile(v, q1)
+        ok = np.flatnonzero(~np.isnan(qlo))
+        if not len(ok):
+            continue
+        qlo = np.clip(np.interp(ks, ks[ok], qlo[ok]), lo[ci], hi[ci])
+        qhi = np.clip(np.interp(ks, ks[ok], qhi[ok]), qlo, hi[ci])
+        conds.append(RangeCondition(name, given, _r5(ks), _r5(qlo), _r5(qhi)))
+    return ParamRange(_r5(lo), _r5(hi), float(knee), (q0, q1), tuple(conds))
+
+
+def _r5(v) -> tuple[float, ...]:
+    """Rounded as config.json stores them, so a fitted range and its reloaded JSON are equal."""
+    return tuple(round(float(x), 5) for x in v)
 
 
 # --------------------------------------------------------------------------------------------

@@ -269,7 +269,16 @@ def train_texture_gan(data, out, arch: GanConfig = GanConfig(), cfg: GanTrainCon
     if len(images) < 2:
         raise BadInputError("needs at least 2 maps", path=dataset.path)
     out = runs.ensure_dir(out)
-    if runs.check_run_folder(out, resume):
+    resuming = runs.check_run_folder(out, resume)
+    if params and arch.param_range is None:
+        # the training maps' parameter range bounds the generator's output (skinparams.bound_params);
+        # a run started before the bound existed resumes without it, as it was
+        old = trainstate.read_train_state(out)[1].get("gan", {}) if resuming else {"param_range": True}
+        if "param_range" in old:
+            from .skinparams import fit_param_range
+
+            arch = dataclasses.replace(arch, param_range=fit_param_range(images, inside.numpy() > 0.5))
+    if resuming:
         s = restore(out, arch, cfg)
     else:
         s = build_state(arch, cfg)
