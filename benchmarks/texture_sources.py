@@ -9,9 +9,12 @@ A source is ``NAME=GAN:UPSCALER`` (a texture GAN and an x8 upscaler, with its de
 if it has one) or ``procedural`` (facegen data albedo's painter, set seed 2: neither the
 training seed 0 nor the held-out seed 1). Per source:
 
-Every source's maps are rounded to 8-bit sRGB first, as they are stored (the real maps are).
+Every source's maps are rounded to 8-bit sRGB first, as they are stored (the real maps are); the
+procedural maps at 128 px go through the very function that made the sets' training stacks
+(facegen.texture.albedoset.stack_item: the float painting shrunk in linear light, rounded once),
+so they and the floors' maps differ only in which people they show.
 
-* at the GAN's resolution (128 px tiles; procedural maps shrunk in linear light): Fréchet
+* at the GAN's resolution (128 px tiles): Fréchet
   distance and KID of the 116-d atlas features, region CIELAB Fréchet, tone coverage,
   nearest-training ratio, out-of-gamut share (texture/evaluate.py, texture/skinparams.py);
 * at full resolution (1024 px tiles, --full maps, seams blended as sampling does): patch
@@ -19,7 +22,12 @@ Every source's maps are rounded to 8-bit sRGB first, as they are stored (the rea
   out-of-gamut share, the seam ratio; the time per full-size atlas (median, one thread);
 * the x8 stage on --upscaler-maps held-out maps: PSNR against bicubic, HF energy ratio.
 
-Floors: as many training maps as the source has, against the same held-out maps.
+Floors: as many training maps as the source has, against the same held-out maps, drawn
+--floor-draws times; the floor is the median over the draws, with p5..p95 and the share of draws
+below the source (0.5: like training maps). At 48 maps one draw of the atlas Fréchet distance
+ranges 101..1174 (p5..p95) on these sets: the skin tone is one number copied into about 40 L*
+dimensions, so its mean term dominates (texture/evaluate.py). The full-resolution patch
+measures use the first --full maps of each set.
 """
 
 from __future__ import annotations
@@ -85,13 +93,15 @@ def _f(x, nd=2):
 
 
 def _pair(d, a="generated_vs_heldout", b="floor_train_vs_heldout", nd=2):
-    return f"{_f(d[a], nd)} | {_f(d[b], nd)} | {_f(d[a] / d[b], 1) if d[b] > 0 else '-'}x"
+    spread = f" ({_f(d['floor_p5'], nd)}..{_f(d['floor_p95'], nd)})" if "floor_p5" in d else ""
+    pct = f", above {100 * d['generated_percentile']:.0f} % of floor draws" if "generated_percentile" in d else ""
+    return f"{_f(d[a], nd)} | {_f(d[b], nd)}{spread} | {_f(d[a] / d[b], 1) if d[b] > 0 else '-'}x{pct}"
 
 
 def measures_table(q: dict) -> str:
     """The issue's measures of one source, each beside its floor (markdown rows)."""
     fr = q["full_res"]
-    rows = ["| measure | value | real-real floor | ratio |", "|---|---|---|---|",
+    rows = ["| measure | value | real-real floor, median (p5..p95) | ratio |", "|---|---|---|---|",
             f"| Fréchet, 116-d atlas features (128 px) | {_pair(q['fid_features'])} |",
             f"| KID, atlas features | {_pair(q['kid_features'], nd=3)} |",
             f"| Fréchet, region mean CIELAB | {_pair(q['fid_region_lab'])} |"]
@@ -121,6 +131,25 @@ def measures_table(q: dict) -> str:
     return "\n".join(rows)
 
 
+def procedural_maps(template, seed: int, count: int, n_full: int, tile_px: int = 1024, low_px: int = 128):
+    """The procedural source: items 0..max(count, n_full)-1 of set ``seed`` painted at ``tile_px``.
+    (low, full, seconds): low (N, low_px, 2 low_px, 3) uint8 sRGB made as the sets' stacks are
+    (stack_item of the float painting), the first ``n_full`` maps at full size as stored (8-bit,
+    decoded to linear), and the seconds each of those took to paint."""
+    from facegen.texture import from_srgb8, make_albedo, to_srgb8
+    from facegen.texture.albedoset import stack_item
+
+    lows, full, times = [], [], []
+    for i in range(max(count, n_full)):
+        t = time.perf_counter()
+        img = make_albedo(template, seed, i, tile_px=tile_px)
+        if i < n_full:
+            times.append(time.perf_counter() - t)
+            full.append(from_srgb8(to_srgb8(img)))
+        lows.append(stack_item(img, low_px))
+    return np.stack(lows), full, times
+
+
 def gan_source(spec: str):
     from facegen.texture.sample import load_texture_gan, load_upscaler
 
@@ -137,19 +166,17 @@ def main() -> None:
     ap.add_argument("--procedural-count", type=int, default=48)
     ap.add_argument("--full", type=int, default=16, help="full-size maps per source (and floor)")
     ap.add_argument("--upscaler-maps", type=int, default=8)
+    ap.add_argument("--floor-draws", type=int, default=128, help="training subsets drawn for each floor")
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/texture_sources.json"))
     ap.add_argument("--tables", type=Path, help="markdown tables of every measure per source (for the cards)")
     ap.add_argument("--crops", type=Path, help="1:1 crops of lips, eye, cheek, forehead per source + held-out")
     args = ap.parse_args()
 
     from facegen.template import load_template
-    from facegen.texture import downsample_atlas, from_srgb8, load_albedo_set, make_albedo, to_srgb8
+    from facegen.texture import from_srgb8, load_albedo_set, to_srgb8
     from facegen.texture.evaluate import (
-        atlas_features,
-        atlas_kid,
         full_res_features,
         full_res_report,
-        region_masks,
         seam_report,
         texture_report,
         upscaler_report,
@@ -162,7 +189,6 @@ def main() -> None:
     train_set, held_set = load_albedo_set(args.data), load_albedo_set(args.heldout)
     train = from_srgb8(np.asarray(train_set.stack(128)))
     held = from_srgb8(np.asarray(held_set.stack(128)))
-    masks = region_masks(template, 128)
     n_full = args.full
     t0 = time.time()
     held_feats = full_res_features((held_set.image(i) for i in range(n_full)), template)
@@ -178,34 +204,23 @@ def main() -> None:
         name, _, rest = spec.partition("=")
         t0 = time.time()
         full_maps, times = [], []
+        # every source as it is stored and shipped, 8-bit sRGB at 128 px, decoded as the stacks are
+        # (float maps score apart on the finest band energies from quantization alone)
         if name == "procedural":
-            lows = []
-            for i in range(max(args.procedural_count, n_full)):
-                t = time.perf_counter()
-                img = make_albedo(template, 2, i, tile_px=1024)
-                if i < n_full:
-                    times.append(time.perf_counter() - t)
-                    full_maps.append(img)
-                lows.append(downsample_atlas(img, 128))
-            low = np.stack(lows)
+            low8, full_maps, times = procedural_maps(template, 2, args.procedural_count, n_full)
             up = None
         else:
             G, up = gan_source(rest)
-            low = sample_albedo(G, args.count, 0)
+            low8 = to_srgb8(sample_albedo(G, args.count, 0))
             for i in range(n_full):
                 t = time.perf_counter()
                 enc = sample_encoded(G, 1, 0, start=i, upscaler=up, template=template)[0]
                 times.append(time.perf_counter() - t)
-                full_maps.append(srgb_to_linear(enc).astype(np.float32))
-        # every source as it is stored and shipped, 8-bit sRGB (the real maps' stacks and PNGs are;
-        # float maps score apart on the finest band energies from quantization alone)
-        low = from_srgb8(to_srgb8(low))
-        full_maps = [from_srgb8(to_srgb8(x)) for x in full_maps]
+                full_maps.append(from_srgb8(to_srgb8(srgb_to_linear(enc))))
+        low = from_srgb8(low8)
         crops[name] = full_maps[0]
-        q = texture_report(template, low, train, held, generated_full=np.stack(full_maps), seed=0)
-        q["kid_features"] = atlas_kid(atlas_features(low, masks), atlas_features(held, masks),
-                                      atlas_features(train[np.random.default_rng(0).permutation(len(train))[:len(low)]],
-                                                     masks))
+        q = texture_report(template, low, train, held, generated_full=np.stack(full_maps), seed=0,
+                           floor_draws=args.floor_draws)
         q["gamut_low"] = gamut_report(low, template)
         q["gamut_full"] = gamut_report(np.stack(full_maps), template)
         feats = full_res_features(full_maps, template)

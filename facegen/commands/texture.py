@@ -275,13 +275,9 @@ def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, u
                        heldout_full_srgb=held_full, seed=seed)
     if gen_raw is not None:
         r["seams_raw"] = seam_report(template, gen_raw)
-    from ..texture.evaluate import atlas_features, atlas_kid, full_res_features, full_res_report, region_masks
+    from ..texture.evaluate import full_res_features, full_res_report
     from ..texture.skinparams import gamut_report
 
-    masks = region_masks(template, px)
-    pick = np.random.default_rng(seed).permutation(len(train))[: len(gen)]
-    r["kid_features"] = atlas_kid(atlas_features(gen, masks), atlas_features(held, masks),
-                                  atlas_features(train[pick], masks))
     r["gamut"] = {"generated": gamut_report(gen, template), "heldout": gamut_report(held, template)}
     n_full = min(full_maps, len(held_set), len(train_set), 0 if gen_full is None else len(gen_full))
     from ..texture.evaluate import PATCH
@@ -292,11 +288,13 @@ def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, u
         train_f = full_res_features((train_set.image(i) for i in range(n_full)), template)
         r["full_res"] = full_res_report(full_res_features(gen_full[:n_full], template), train_f, held_f)
         r["gamut"]["generated_full"] = gamut_report(gen_full[:n_full], template)
-    f, c = r["fid_features"], r["fid_region_lab"]
-    click.echo(f"Frechet (features)    generated {f['generated_vs_heldout']:.2f}   floor {f['floor_train_vs_heldout']:.2f}")
-    click.echo(f"Frechet (region Lab)  generated {c['generated_vs_heldout']:.2f}   floor {c['floor_train_vs_heldout']:.2f}")
-    k = r["kid_features"]
-    click.echo(f"KID (features)        generated {k['generated_vs_heldout']:.3f}   floor {k['floor_train_vs_heldout']:.3f}")
+    # floors: the median over draws of as many training maps (p5..p95; the generated maps' percentile)
+    for label, key, fmt in (("Frechet (features)  ", "fid_features", ".2f"), ("Frechet (region Lab)", "fid_region_lab", ".2f"),
+                            ("KID (features)      ", "kid_features", ".3f")):
+        m = r[key]
+        click.echo(f"{label}  generated {m['generated_vs_heldout']:{fmt}}   floor {m['floor_train_vs_heldout']:{fmt}} "
+                   f"(p5..p95 {m['floor_p5']:{fmt}}..{m['floor_p95']:{fmt}}; generated at the "
+                   f"{100 * m['generated_percentile']:.0f}th percentile of the draws)")
     if "full_res" in r:
         fr = r["full_res"]
         for name in fr["patch_frechet"]:

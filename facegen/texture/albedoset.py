@@ -89,8 +89,15 @@ class AlbedoSet:
                                 path=self.path, key="tile_px")
         out = np.empty(want, np.uint8)
         for i in range(len(self)):
-            out[i] = to_srgb8(downsample_atlas(self.image(i), tile_px))
+            out[i] = stack_item(self.image(i), tile_px)
         return out
+
+
+def stack_item(image: np.ndarray, train_px: int) -> np.ndarray:
+    """One map as a set's training stack holds it: the (float, linear-RGB) painting shrunk in
+    linear light to ``train_px`` (:func:`downsample_atlas`), then rounded once to 8-bit sRGB.
+    Anything compared with a stack (the benchmarks' procedural source) goes through this."""
+    return to_srgb8(downsample_atlas(image, int(train_px)))
 
 
 def stack_name(tile_px: int) -> str:
@@ -163,7 +170,7 @@ def write_albedo_set(template: Template, count: int, seed: int, out: str | os.Pa
             name = item_name(seed, i)
             write_image(stage / name, to_srgb8(image))
             if stack is not None:
-                stack[i] = to_srgb8(downsample_atlas(image, int(train_px)))
+                stack[i] = stack_item(image, int(train_px))
             items.append({"index": i, "file": name, "params": params.to_json()})
         extra = {}
         if stack is not None:

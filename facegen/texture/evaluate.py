@@ -9,7 +9,13 @@ All functions take atlases as (N, H, 2H, 3) float32 *linear* RGB in [0, 1] unles
   from the finest (4 values, times 10 so one decade weighs 10 L* units). 116 dimensions.
 * **Fréchet distance** between two sets of features: ||mu_a - mu_b||^2 +
   tr(C_a + C_b - 2 (C_a C_b)^(1/2)). Reported for generated vs held-out maps beside the
-  floor: a subset of the training maps, of the generated set's size, vs the same held-out maps.
+  floor: subsets of the training maps, of the generated set's size, vs the same held-out maps,
+  drawn ``floor_draws`` times (:func:`floor_subsets`); the floor is their median, with their 5th
+  and 95th percentiles and the share of draws scoring below the generated set
+  (``generated_percentile``: about 0.5 for maps of the training distribution). One draw is not a
+  floor: at 48 maps the tone (one number copied into some 40 L* dimensions) makes the mean
+  term ||mu_a - mu_b||^2 swing by 10x between draws of the same maps (p5 101, p95 1174 on
+  data/albedo300 against data/albedo-held100). ``mean_term`` gives that term alone.
 * **Region colour Fréchet distance**: the same on the 12-d vector of region CIELAB means.
 * **Tones**: the individual typology angle (ITA) of each map's cheek mean colour; histograms
   in 10-degree bins from -90 to 90; coverage = share of the bins holding at least 1 % of the
@@ -121,20 +127,65 @@ def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(((mu_a - mu_b) ** 2).sum() + np.trace(ca + cb - 2 * covmean))
 
 
+FLOOR_DRAWS = 128
+
+
+def floor_subsets(n_train: int, n: int, draws: int = FLOOR_DRAWS, seed: int = 0) -> list[np.ndarray]:
+    """Index sets of the real-real floor: ``draws`` random subsets of ``n`` of ``n_train`` training
+    maps (the first is the single subset earlier reports used), or all of them, once, when ``n``
+    reaches ``n_train``. The same sets serve every measure of one report."""
+    n = min(int(n), int(n_train))
+    if n >= n_train:
+        return [np.arange(n_train)]
+    rng = np.random.default_rng(seed)
+    return [np.sort(rng.permutation(n_train)[:n]) for _ in range(max(1, int(draws)))]
+
+
+def mean_term(a: np.ndarray, b: np.ndarray) -> float:
+    """||mu_a - mu_b||^2, the Fréchet distance's mean term."""
+    return float(((np.asarray(a, np.float64).mean(0) - np.asarray(b, np.float64).mean(0)) ** 2).sum())
+
+
+def _against_floor(generated: float, floors) -> dict:
+    v = np.asarray(floors, np.float64)
+    return {"generated_vs_heldout": float(generated), "floor_train_vs_heldout": float(np.median(v)),
+            "floor_p5": float(np.percentile(v, 5)), "floor_p95": float(np.percentile(v, 95)),
+            "floor_draws": int(len(v)),
+            "generated_percentile": float((v < generated).mean() + 0.5 * (v == generated).mean())}
+
+
+def frechet_report(gen_f: np.ndarray, train_f: np.ndarray, held_f: np.ndarray,
+                   subsets: list[np.ndarray] | None = None) -> dict:
+    """Fréchet distance of generated vs held-out features beside the floor: training subsets
+    (``subsets``, default :func:`floor_subsets` of the generated set's size) vs the same held-out
+    features, as the median, p5 and p95 over the draws; the mean term of each (median for the floor)."""
+    if subsets is None:
+        subsets = floor_subsets(len(train_f), len(gen_f))
+    out = _against_floor(frechet_distance(gen_f, held_f), [frechet_distance(train_f[p], held_f) for p in subsets])
+    out["floor_n"] = int(len(subsets[0]))
+    out["mean_term"] = {"generated": mean_term(gen_f, held_f),
+                        "floor": float(np.median([mean_term(train_f[p], held_f) for p in subsets]))}
+    return out
+
+
 def tone_angles(images: np.ndarray, masks: RegionMasks) -> np.ndarray:
     """(N,) ITA in degrees of each map's cheek mean colour."""
     lab = region_lab(images, masks)[:, REGIONS.index("cheeks"), :3]
     return ita_degrees(lab)
 
 
-def tone_report(train_ita: np.ndarray, gen_ita: np.ndarray) -> dict:
+def tone_report(train_ita: np.ndarray, gen_ita: np.ndarray, held_ita: np.ndarray | None = None) -> dict:
     ht, _ = np.histogram(train_ita, ITA_BINS)
     hg, _ = np.histogram(gen_ita, ITA_BINS)
     occupied = ht >= max(1, 0.01 * len(train_ita))
     coverage = float((hg[occupied] > 0).mean()) if occupied.any() else float("nan")
-    return {"bins_deg": ITA_BINS.tolist(), "train_hist": ht.tolist(), "generated_hist": hg.tolist(),
-            "coverage": coverage, "train_range_deg": [float(train_ita.min()), float(train_ita.max())],
-            "generated_range_deg": [float(gen_ita.min()), float(gen_ita.max())]}
+    out = {"bins_deg": ITA_BINS.tolist(), "train_hist": ht.tolist(), "generated_hist": hg.tolist(),
+           "coverage": coverage, "train_range_deg": [float(train_ita.min()), float(train_ita.max())],
+           "generated_range_deg": [float(gen_ita.min()), float(gen_ita.max())],
+           "train_mean_deg": float(np.mean(train_ita)), "generated_mean_deg": float(np.mean(gen_ita))}
+    if held_ita is not None:
+        out["heldout_mean_deg"] = float(np.mean(held_ita))
+    return out
 
 
 def nearest_distances(query: np.ndarray, train: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -259,25 +310,27 @@ def upscaled_samples(G, up, template: Template, count: int, seed: int) -> tuple[
 
 def texture_report(template: Template, generated: np.ndarray, train: np.ndarray, heldout: np.ndarray, *,
                    generated_full: np.ndarray | None = None, upscaler=None,
-                   heldout_full_srgb: list[np.ndarray] | None = None, seed: int = 0) -> dict:
+                   heldout_full_srgb: list[np.ndarray] | None = None, seed: int = 0,
+                   floor_draws: int = FLOOR_DRAWS) -> dict:
     """All measures of docs/textures.md.
 
-    generated, train, heldout: (N, H, 2H, 3) linear RGB at the GAN's resolution;
+    generated, train, heldout: (N, H, 2H, 3) linear RGB at the GAN's resolution, each through
+    the same path (8-bit sRGB at that resolution, decoded by from_srgb8: the sets' stacks are);
     generated_full: the generated maps after upscaling (for the seam measure; default
     ``generated``); heldout_full_srgb: full-size held-out maps for the upscaler measure.
+    The floors are ``floor_draws`` training subsets of the generated set's size
+    (:func:`floor_subsets`), the same for every measure.
     """
     masks = region_masks(template, generated.shape[1])
     fg, ft, fh = (atlas_features(x, masks) for x in (generated, train, heldout))
-    rng = np.random.default_rng(seed)
-    pick = rng.permutation(len(ft))[: min(len(ft), len(fg))]
+    subsets = floor_subsets(len(ft), len(fg), floor_draws, seed)
     rg, rt, rh = (region_lab(x, masks)[:, :, :3].reshape(len(x), -1) for x in (generated, train, heldout))
     report = {
         "counts": {"generated": len(generated), "train": len(train), "heldout": len(heldout)},
-        "fid_features": {"generated_vs_heldout": frechet_distance(fg, fh),
-                         "floor_train_vs_heldout": frechet_distance(ft[pick], fh)},
-        "fid_region_lab": {"generated_vs_heldout": frechet_distance(rg, rh),
-                           "floor_train_vs_heldout": frechet_distance(rt[pick], rh)},
-        "tones": tone_report(tone_angles(train, masks), tone_angles(generated, masks)),
+        "fid_features": frechet_report(fg, ft, fh, subsets),
+        "fid_region_lab": frechet_report(rg, rt, rh, subsets),
+        "kid_features": atlas_kid(fg, fh, ft, subsets),
+        "tones": tone_report(tone_angles(train, masks), tone_angles(generated, masks), tone_angles(heldout, masks)),
         "nearest_train": memorization_report(fg, fh, ft),
         "seams": seam_report(template, generated if generated_full is None else generated_full),
     }
@@ -424,7 +477,11 @@ def full_res_report(gen: dict, train: dict, held: dict) -> dict:
     return out
 
 
-def atlas_kid(gen_f: np.ndarray, held_f: np.ndarray, train_f: np.ndarray) -> dict:
-    """KID of the 116-d atlas features (standardized by the held-out maps'), generated and floor."""
+def atlas_kid(gen_f: np.ndarray, held_f: np.ndarray, train_f: np.ndarray,
+              subsets: list[np.ndarray] | None = None) -> dict:
+    """KID of the 116-d atlas features (standardized by the held-out maps'), generated and floor:
+    all of ``train_f`` once, or the median (p5, p95) over the training subsets ``subsets``."""
     hs, gs, ts = _standardize(held_f, held_f, gen_f, train_f)
-    return {"generated_vs_heldout": kid(gs, hs), "floor_train_vs_heldout": kid(ts, hs)}
+    if subsets is None:
+        subsets = [np.arange(len(ts))]
+    return _against_floor(kid(gs, hs), [kid(ts[p], hs) for p in subsets])
