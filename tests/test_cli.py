@@ -103,7 +103,7 @@ def test_a_model_name_too_long_for_a_file_name_is_bad_input(tmp_path):
 
 def test_a_resolution_the_texture_models_cannot_make_names_the_recipe(tmp_path, kit_dir):
     recipe = tmp_path / "big.yaml"
-    recipe.write_text("version: 1\nout: o\ntextures: {resolution: 4096}\nrandom: {count: 1}\n")
+    recipe.write_text("version: 1\nout: o\ntextures: {source: gan, resolution: 4096}\nrandom: {count: 1}\n")
     result = CliRunner().invoke(main, ["validate", str(recipe), "--src", str(kit_dir)])
     assert result.exit_code == 2, result.output
     assert f"{recipe}: key 'textures.resolution'" in result.output

@@ -127,8 +127,9 @@ def _finite(ctx, param, value):
 @click.option("--temperature", type=click.FloatRange(min=0), default=1.0, show_default=True, callback=_finite,
               help="Without a recipe: scale of the latent draw; below 1 gives more average faces.")
 @click.option("--no-textures", is_flag=True, help="Without a recipe: skip the albedo (flat grey material).")
-@click.option("--texture-source", type=click.Choice(["gan", "procedural"]), default="gan", show_default=True,
-              help="Without a recipe: albedo from the texture GAN + upscaler, or from the procedural skin model.")
+@click.option("--texture-source", type=click.Choice(["procedural", "gan"]), default="procedural", show_default=True,
+              help="Without a recipe: albedo from the procedural skin model (closest to real maps), or from the "
+                   "texture GAN + upscaler.")
 @click.option("--resolution", type=click.IntRange(min=16, max=MAX_RESOLUTION),
               help="Without a recipe: albedo px per UDIM tile.")
 @click.option("--formats", default="obj,glb", show_default=True, help="Without a recipe: obj, glb or both.")

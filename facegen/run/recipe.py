@@ -13,12 +13,14 @@
                                   # density: 0.25-2 (cards); grey: 0-1 (default: the albedo parameters')
     textures:                     # optional: albedo maps (default on, 1024 px per UDIM tile)
       enabled: true
-      source: gan                 # gan (the texture GAN and upscaler) or procedural (facegen data albedo's maps)
+      source: procedural          # the default: the chromophore skin model (docs/textures.md: it measures
+                                  # closest to real maps); gan: the texture GAN and upscaler (naming
+                                  # a model or upscaler without a source means gan)
       model: texture-gan
       upscaler: texture-upscaler  # or none: the GAN's own resolution
       resolution: 1024            # px per tile: the GAN's, the upscaler's, or a power-of-two step between
       psi: 1.0                    # truncation (below 1: more average maps)
-    options: {iterations: 50}     # optional: defaults for every edit
+    options: {w_reg: 3}           # optional: defaults for every edit (solver: local, or adam)
     random:                       # optional: random heads after the listed faces
       count: 100
       temperature: 1.0
@@ -137,7 +139,9 @@ class FaceRecipe:
 @dataclass(frozen=True)
 class Textures:
     enabled: bool = True
-    source: str = "gan"  # "gan": the texture GAN (+ upscaler); "procedural": the chromophore model of facegen data albedo
+    # "procedural" (default; measures closest to held-out maps, docs/textures.md): the chromophore model of
+    # facegen data albedo; "gan": the texture GAN (+ upscaler)
+    source: str = "procedural"
     model: str | None = None  # texture GAN (default texture-gan)
     upscaler: str | None = None  # default texture-upscaler; "none" keeps the GAN's resolution
     resolution: int | None = None  # px per UDIM tile; None: the upscaler's (or the GAN's) full size
@@ -325,6 +329,8 @@ def _textures(node: Located) -> Textures:
         kw["enabled"] = node.child("enabled").boolean()
     if "source" in node.value:
         kw["source"] = node.child("source").choice(TEXTURE_SOURCES)
+    elif "model" in node.value or "upscaler" in node.value:
+        kw["source"] = "gan"  # naming the GAN's networks asks for them
     for k in ("model", "upscaler"):
         if k in node.value:
             kw[k] = node.child(k).name_or_path()

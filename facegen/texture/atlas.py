@@ -40,7 +40,8 @@ if TYPE_CHECKING:
 # Texels whose centre lies within this many barycentric units outside a triangle still count as
 # inside it, so texels on a shared edge are never dropped by rounding.
 _EDGE_EPS = 1e-7
-_CHUNK_TEXELS = 1 << 21
+_CHUNK_TEXELS = 1 << 16  # texels per rasterized block of triangles: its float64 temporaries stay in cache
+_INTERPOLATE_TEXELS = 1 << 16
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,7 +79,12 @@ class TexelMap:
         v = np.asarray(values, dtype=np.float32)
         if v.ndim == 1:
             return (v[corners] * self.bary).sum(1)
-        return np.einsum("nk,nkc->nc", self.bary, v[corners])
+        # In blocks of texels: the (N, 3, C) corner values at once would be hundreds of MB.
+        out = np.empty((len(corners), v.shape[1]), dtype=np.float32)
+        for s in range(0, len(corners), _INTERPOLATE_TEXELS):
+            e = s + _INTERPOLATE_TEXELS
+            out[s:e] = np.einsum("nk,nkc->nc", self.bary[s:e], v[corners[s:e]])
+        return out
 
     def scatter(self, values: np.ndarray, fill) -> np.ndarray:
         """Place per-texel ``values`` (N, C) into an (H, W, C) image filled elsewhere with ``fill``."""
@@ -240,11 +246,13 @@ def build_texel_map(template: Template, tile_px: int, gutter_px: int) -> TexelMa
     bary = bary_img.reshape(-1, 3)[index]
     inside = covered.ravel()[index]
     verts = np.asarray(template.verts, dtype=np.float32)
-    corners = verts[template.tris[tri]]  # (N, 3, 3)
-    positions = np.einsum("nk,nkc->nc", bary, corners)
+    positions = np.empty((len(tri), 3), dtype=np.float32)
+    for s in range(0, len(tri), _INTERPOLATE_TEXELS):  # corners (N, 3, 3) in blocks of texels
+        e = s + _INTERPOLATE_TEXELS
+        positions[s:e] = np.einsum("nk,nkc->nc", bary[s:e], verts[template.tris[tri[s:e]]])
     texel_mm = triangle_texel_mm(template, tile_px)[tri]
     return TexelMap(tile_px=int(tile_px), index=index, tri=tri, bary=bary, inside=inside,
-                    positions=positions.astype(np.float32), texel_mm=texel_mm)
+                    positions=positions, texel_mm=texel_mm)
 
 
 def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -46,16 +46,12 @@ class SurfaceNoise:
     def __call__(self, name: str, points: np.ndarray, spacing_mm: float) -> np.ndarray:
         """Noise at points (3, N) float32 mm (coordinates in rows) -> (N,) float32."""
         rot, offset = self._frame(name)
-        p = (rot.T / np.float32(spacing_mm)) @ points
-        p += offset[:, None]
-        return _value_noise(p, _lattice())
+        return _value_noise((rot.T / np.float32(spacing_mm)) @ points, offset=offset)
 
     def stretched(self, name: str, points: np.ndarray, spacing_xyz_mm) -> np.ndarray:
         """Noise with a lattice spacing per template axis (no rotation), points (3, N) -> (N,)."""
         _, offset = self._frame(name)
-        p = points / np.asarray(spacing_xyz_mm, dtype=np.float32)[:, None]
-        p += offset[:, None]
-        return _value_noise(p, _lattice())
+        return _value_noise(points, offset=offset, divisor=np.asarray(spacing_xyz_mm, dtype=np.float32))
 
     def fbm(self, name: str, points: np.ndarray, spacing_mm: float, octaves: int) -> np.ndarray:
         """Sum of octaves at spacing, spacing / 2, ...; amplitudes halve; points (3, N) -> (N,) float32."""
@@ -68,32 +64,62 @@ class SurfaceNoise:
         return total / np.float32(np.sqrt(norm))
 
 
-def _value_noise(p: np.ndarray, table: np.ndarray) -> np.ndarray:
-    """Trilinear value noise with smoothstep fade on the periodic lattice. p: (3, N) float32 in
-    lattice units -> (N,) float32."""
-    cell = np.floor(p)
-    f = p - cell
-    f *= f * (3.0 - 2.0 * f)
-    i = cell.astype(np.int32)
-    i &= _LATTICE - 1
+_CHUNK = 32768  # points per block: a block's temporaries stay in the core's cache
+
+@functools.lru_cache(maxsize=1)
+def _corner_views() -> tuple[np.ndarray, ...]:
+    """The lattice seen from each of a cell's eight corners: ``views[k].take(a)`` is the value at
+    corner k of the cell with flat index ``a`` (offsets 0, x, y, x+y, z, x+z, y+z, x+y+z), so a
+    lookup needs no index arithmetic."""
+    table = _lattice()
     sy = _LATTICE + 1
     sx = sy * sy
-    a = i[0] * sx
-    a += i[1] * sy
-    a += i[2]
-    fx, fy, fz = f[0], f[1], f[2]
-    v00 = table.take(a)
-    v00 += (table.take(a + sx) - v00) * fx
-    v10 = table.take(a + sy)
-    v10 += (table.take(a + (sx + sy)) - v10) * fx
-    v01 = table.take(a + 1)
-    v01 += (table.take(a + (sx + 1)) - v01) * fx
-    v11 = table.take(a + (sy + 1))
-    v11 += (table.take(a + (sx + sy + 1)) - v11) * fx
-    v00 += (v10 - v00) * fy
-    v01 += (v11 - v01) * fy
-    v00 += (v01 - v00) * fz
-    return v00
+    return tuple(table[o:] for o in (0, sx, sy, sx + sy, 1, sx + 1, sy + 1, sx + sy + 1))
+
+
+def _value_noise(p: np.ndarray, offset: np.ndarray | None = None, divisor: np.ndarray | None = None) -> np.ndarray:
+    """Trilinear value noise with smoothstep fade on the periodic lattice. p: (3, N) float32 in
+    lattice units (``p / divisor + offset`` with those given, (3,) float32 each) -> (N,) float32.
+
+    Evaluated in blocks of _CHUNK points, every point on its own, so a value does not depend on
+    the blocking or on which other points are evaluated with it.
+    """
+    views = _corner_views()
+    n = p.shape[1]
+    out = np.empty(n, dtype=np.float32)
+    sy = _LATTICE + 1
+    sx = sy * sy
+
+    for s in range(0, n, _CHUNK):
+        e = min(n, s + _CHUNK)
+        q = p[:, s:e]
+        if divisor is not None:
+            q = q / divisor[:, None]
+        if offset is not None:
+            q = q + offset[:, None]
+        cell = np.floor(q)
+        f = q - cell
+        f *= f * (3.0 - 2.0 * f)
+        i = cell.astype(np.int32)
+        i &= _LATTICE - 1
+        a32 = i[0] * sx
+        a32 += i[1] * sy
+        a32 += i[2]
+        a = a32.astype(np.intp)
+        fx, fy, fz = f[0], f[1], f[2]
+        v00 = views[0].take(a)
+        v00 += (views[1].take(a) - v00) * fx
+        v10 = views[2].take(a)
+        v10 += (views[3].take(a) - v10) * fx
+        v01 = views[4].take(a)
+        v01 += (views[5].take(a) - v01) * fx
+        v11 = views[6].take(a)
+        v11 += (views[7].take(a) - v11) * fx
+        v00 += (v10 - v00) * fy
+        v01 += (v11 - v01) * fy
+        v00 += (v01 - v00) * fz
+        out[s:e] = v00
+    return out
 
 
 def smoothstep(lo, hi, x):

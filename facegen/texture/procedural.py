@@ -8,89 +8,287 @@ is continuous across UV seams wherever the surface is. Colour comes from a chrom
 (:mod:`facegen.texture.skin`): per texel a melanin and a hemoglobin volume fraction, then hair
 layers mixed over the skin in linear RGB.
 
+What depends on the template and the atlas size only (which texels each regional layer
+touches, its template-only factors, the texels' points for the detail noise) is made once per
+(template, tile_px, gutter_px) by :func:`_painter_plan` and kept by ``functools.lru_cache``; an
+item computes only what its parameters change, colour in one float32 plane per channel. Every
+value is computed with the same float operations, in the same order, as the straightforward
+per-layer evaluation, so the maps are the bytes the albedo sets were painted with
+(tests/test_procedural_speed_equivalence.py pins them). A field is evaluated at the texels a
+layer needs, a layer's mask only where it can be non-zero; a texel's value never depends on
+which other texels are evaluated with it (the noise's rotation is a BLAS product per point).
+
 See docs/textures.md for the layout and the parameter distributions.
 """
 
 from __future__ import annotations
 
+import functools
+import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..core.errors import BadInputError
+from . import atlas as atlas_mod
 from .noise import SurfaceNoise, detail_weight, smoothstep
 from .params import AlbedoOptions, AlbedoParams, sample_albedo_params
 from .regions import RegionGeometry, region_geometry
 from .skin import LIP_EPIDERMIS_MM, LIP_OXYGENATION, SkinLUT
-from .spots import freckles_and_moles
+from .spots import freckle_and_mole_texels
 from .surface import TexelSurface, texel_surface
 
 if TYPE_CHECKING:
     from ..template import Template
 
 
+STAGES = ("surface", "regions", "coarse_noise", "chromophores", "spots", "skin_lut", "lips", "pores", "brows",
+          "scalp", "beard", "strands", "hair_mix", "gutter")
+"""The stages :func:`render_albedo` reports in ``timings``, in the order it runs them."""
+
+
 def make_albedo(template: Template, seed: int, index: int, tile_px: int = 1024,
-                options: AlbedoOptions = AlbedoOptions()) -> np.ndarray:
+                options: AlbedoOptions = AlbedoOptions(), timings: dict[str, float] | None = None) -> np.ndarray:
     """Item ``index`` of albedo set ``seed``: (tile_px, 2 * tile_px, 3) float32 linear RGB in [0, 1].
 
     Depends only on (template, seed, index, tile_px, options); the parameters themselves do not
     depend on ``tile_px``, so one item at two sizes shows the same person. See
-    :func:`facegen.texture.pixels.to_srgb8` for an 8-bit sRGB image.
+    :func:`facegen.texture.pixels.to_srgb8` for an 8-bit sRGB image. ``timings``: see
+    :func:`render_albedo`.
     """
-    return render_albedo(template, sample_albedo_params(seed, index, options), tile_px, options.gutter_px)
+    return render_albedo(template, sample_albedo_params(seed, index, options), tile_px, options.gutter_px,
+                         timings=timings)
 
 
-def render_albedo(template: Template, params: AlbedoParams, tile_px: int = 1024, gutter_px: int | None = None) -> np.ndarray:
-    """Render sampled ``params`` into a (tile_px, 2 * tile_px, 3) float32 linear-RGB atlas."""
+def render_albedo(template: Template, params: AlbedoParams, tile_px: int = 1024, gutter_px: int | None = None,
+                  timings: dict[str, float] | None = None) -> np.ndarray:
+    """Render sampled ``params`` into a (tile_px, 2 * tile_px, 3) float32 linear-RGB atlas.
+
+    ``timings``, if given, gets the seconds spent in each of :data:`STAGES` added to it.
+    """
     if int(tile_px) < 16:
         raise BadInputError(f"tile_px must be at least 16, got {tile_px}", key="tile_px")
-    surf = texel_surface(template, int(tile_px), gutter_px)
+    clock = _Clock(timings)
+    gutter = atlas_mod.default_gutter(int(tile_px)) if gutter_px is None else int(gutter_px)
+    plan = _painter_plan(template, int(tile_px), gutter)
+    clock("surface")
     geometry = region_geometry(template)
+    clock("regions")
     noise = SurfaceNoise(params.noise_seed)
-    rgb = _skin_and_hair(surf, geometry, params, noise, template)
-    np.clip(rgb, 0.0, 1.0, out=rgb)
-    inside = surf.tm.inside
-    fill = rgb[inside].mean(0) if inside.any() else np.full(3, 0.5, np.float32)
-    return surf.tm.scatter(rgb, fill)
+    rgb = _skin_and_hair(plan, geometry, params, noise, template, clock)
+    out = _atlas_image(plan, rgb)
+    clock("gutter")
+    return out
 
 
-def _coarse_fields(surf: TexelSurface, noise: SurfaceNoise) -> dict[str, np.ndarray]:
-    """Low-frequency fields (wavelengths of 3 mm and up), computed on the coarse atlas."""
-    base = surf.coarse if surf.coarse is not None else surf
-    pos = base.points
-    fields = np.stack([
-        noise.fbm("blotch_m", pos, 28.0, 3),
-        noise.fbm("blotch_h", pos, 22.0, 3),
-        noise.fbm("mottle", pos, 5.0, 2),
-        noise.fbm("hairline", pos, 9.0, 2),
-        noise.fbm("patches", pos, 7.0, 2),
-    ], 1)
-    fields = surf.upsample(fields)
-    return dict(zip(("blotch_m", "blotch_h", "mottle", "hairline", "patches"), fields.T))
+class _Clock:
+    """Adds the seconds since the last call to ``timings[stage]`` (nothing when timings is None)."""
+
+    def __init__(self, timings: dict[str, float] | None):
+        self.timings = timings
+        self.last = time.perf_counter()
+
+    def __call__(self, stage: str) -> None:
+        if self.timings is None:
+            return
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self.last)
+        self.last = now
 
 
-def _hair_line(surf: TexelSurface, g: RegionGeometry, p: AlbedoParams) -> np.ndarray:
-    """(N,) float32 height of the scalp hairline, mm, at each texel's azimuth.
+_EMPTY = np.zeros(0, dtype=np.intp)
+# |patches| (the jitter of the beard's edges) is at most 1.5 / sqrt(1.25) = 1.34: an fbm of two
+# octaves of value noise in [-1, 1], interpolated (convex weights). Texels where the beard mask is
+# exactly 0 for any jitter in [-_JITTER_BOUND, _JITTER_BOUND] are left out of the beard layer
+# (mixing with opacity 0 leaves a texel as it is).
+_JITTER_BOUND = 1.5
 
-    Piecewise linear in the azimuth (degrees): the front hairline ``hairline_mm`` above the
-    brows (raised by recession), a temple corner at 45°, down to the sideburn in front of the
-    ear (66-76°), over the ear (84-102°), behind it, to the nape at 180°.
+
+@dataclass(frozen=True, eq=False)
+class _Plan:
+    """Everything about painting at one atlas size that depends on the template only.
+
+    Index arrays (``*_sel``) are sorted texel indices; the arrays beside them are the template-only
+    factors of the layer at those texels, each computed with the expression (and float types) the
+    layer uses, so a layer multiplies in the same values it would compute.
     """
-    front = g.brow_y + p.hairline_mm + 15.0 * p.recession
-    temple = g.brow_y + p.hairline_mm - 14.0 + 30.0 * p.recession
-    knots = np.array([0, 30, 45, 58, 66, 69, 76, 84, 102, 120, 180], dtype=np.float32)
-    heights = np.array([front, front - 3.0, temple, front - 40.0 + 20.0 * p.recession, g.sideburn_y + 10.0,
-                        g.sideburn_y - 22.0, g.sideburn_y - 22.0, g.ear_top_y + 6.0, g.ear_top_y + 6.0,
-                        g.ear_bottom_y + 4.0, g.ear_bottom_y - 30.0], dtype=np.float32)
-    return np.interp(surf.theta, knots, heights).astype(np.float32)
+
+    surf: TexelSurface
+    face: np.ndarray  # (N,) 0.08 x face: log-melanin
+    eye_sel: np.ndarray
+    eye_m: np.ndarray  # exp(-(eye_d / 9)^2): periorbital melanin profile
+    eye_h: np.ndarray  # log-hemoglobin increment under the lower lid
+    cheek_sel: np.ndarray
+    cheek_h: np.ndarray  # exp(-(cheek_d / 22)^2 / 2): flush profile
+    cheek_pores: np.ndarray
+    nose_sel: np.ndarray
+    nose: np.ndarray
+    nose_pores: np.ndarray
+    ear_sel: np.ndarray
+    ear_h: np.ndarray
+    lip_sel: np.ndarray
+    lip: np.ndarray  # the lip mask at lip_sel
+    lip_pores: np.ndarray
+    lip_shade: np.ndarray
+    lip_furrow: np.ndarray
+    lip_points: np.ndarray
+    pores: bool  # whether the pore octave is resolved anywhere
+    pore_weight: np.ndarray  # (N,)
+    fine_sel: np.ndarray
+    fine_amp: np.ndarray
+    fine_points: np.ndarray
+    brow_sel: np.ndarray
+    brow_width: np.ndarray
+    brow_dy: np.ndarray
+    brow_dh2: np.ndarray
+    brow_taper: np.ndarray
+    brow_hair_w: np.ndarray
+    brow_points: np.ndarray
+    lash_sel: np.ndarray
+    lash_alpha: np.ndarray
+    hair_order: np.ndarray  # the texels off the ears (ears < 0.5) by hairline segment, then by height
+    hair_y: np.ndarray  # their heights y in that order
+    hair_segments: np.ndarray  # (len(_HAIR_KNOTS),) where each segment starts in hair_order
+    ear_fade: np.ndarray  # (N,) 1 - smoothstep(0.1, 0.5, ears)
+    patch_sel: np.ndarray  # brow_sel | beard_sel: where the patches field is needed whatever the item
+    patch_link: tuple[np.ndarray, np.ndarray] | None  # the coarse link at patch_sel
+    beard_sel: np.ndarray
+    beard_top: np.ndarray  # float64 cheek line - y
+    beard_bottom: np.ndarray  # float64 y - jaw line
+    beard_theta: np.ndarray
+    beard_cut: np.ndarray
+    strand_w: np.ndarray  # (N,) detail weight of the strands octave
+    brow_strands: tuple[np.ndarray, np.ndarray, np.ndarray]  # see _strand_texels
+    beard_strands: tuple[np.ndarray, np.ndarray, np.ndarray]
+    inside_f: np.ndarray  # (N,) float32 1 inside an island, 0 in the gutter
+    n_inside: int
 
 
-def _beard_mask(surf: TexelSurface, g: RegionGeometry, jitter: np.ndarray, sel: np.ndarray) -> np.ndarray:
-    """Beard-shadow opacity before density at texels ``sel``, (len(sel),) float32 in [0, 1].
+@functools.lru_cache(maxsize=3)
+def _painter_plan(template: Template, tile_px: int, gutter: int) -> _Plan:
+    """The :class:`_Plan` of ``template`` at (tile_px, gutter), kept for the three most recent sizes."""
+    surf = texel_surface(template, tile_px, gutter)
+    g = region_geometry(template)
+    tm = surf.tm
+    n = len(tm.index)
+    ch = surf.channel
+    pos, texel_mm = surf.points, tm.texel_mm
+    f32 = np.float32
 
-    Below a cheek line running from under the nose past the mouth corners up to the sideburns,
-    above a line under the jaw, in front of the ears; not on the lips, the nose or the ears.
-    """
+    eye_sel = np.flatnonzero(ch("eye_d") < 27.0)
+    eye_d, eye_dy = ch("eye_d")[eye_sel], ch("eye_dy")[eye_sel]
+    cheek_sel = np.flatnonzero(ch("cheek_d") < 75.0)
+    cheek_d = ch("cheek_d")[cheek_sel]
+    nose_sel = np.flatnonzero(ch("nose") > 0.1)
+    nose = smoothstep(0.1, 0.7, ch("nose")[nose_sel])
+    ear_sel = np.flatnonzero(ch("ears") > 0.1)
+    lip_sel = np.flatnonzero(ch("lip_sd") < 0.8)
+    lip = 1.0 - smoothstep(-0.8, 0.8, ch("lip_sd")[lip_sel])
+
+    weight = detail_weight(0.55, texel_mm)
+    sel = np.flatnonzero(weight > 0)
+    fine_w = detail_weight(0.3, texel_mm[sel])
+    fine = np.flatnonzero(fine_w > 0.25)
+
+    brow_sel = np.flatnonzero((ch("brow_dh") < 12.0) & (np.abs(ch("brow_dy")) < 15.0))
+    brow_t = ch("brow_t")[brow_sel]
+    lash = eye_sel[eye_dy > 0]
+
+    beard_sel = np.flatnonzero((surf.theta < 80.0) & (pos[1] < g.sideburn_y + 5.0) & (pos[1] > g.chin_y - 40.0))
+    top, bottom, theta_fade, cut = _beard_geometry(surf, g, beard_sel)
+    j = _JITTER_BOUND
+    live = (top > -5.0 - 3.0 * j) & (bottom > -6.0 - 5.0 * j) & (theta_fade > 0) & (cut > 0)
+    strand_w = detail_weight(0.45, texel_mm)
+
+    off_ears = np.flatnonzero(ch("ears") < 0.5)
+    segment = np.clip(np.searchsorted(_HAIR_KNOTS, surf.theta[off_ears], side="right") - 1, 0, len(_HAIR_KNOTS) - 2)
+    hair_order = off_ears[np.lexsort((pos[1][off_ears], segment))].astype(np.int32)
+    hair_segments = np.searchsorted(np.sort(segment), np.arange(len(_HAIR_KNOTS)))
+    patch_mark = np.zeros(n, dtype=bool)
+    patch_mark[brow_sel] = True
+    patch_mark[beard_sel[live]] = True
+    patch_sel = np.flatnonzero(patch_mark)
+
+    inside_f = tm.inside.astype(np.float32)
+    plan = _Plan(
+        surf=surf,
+        face=f32(0.08) * ch("face"),
+        eye_sel=eye_sel,
+        eye_m=np.exp(-((eye_d / 9.0) ** 2)),
+        eye_h=np.log1p(0.5 * np.exp(-((eye_d / 5.0) ** 2)) * smoothstep(-1.0, 1.0, eye_dy)),
+        cheek_sel=cheek_sel,
+        cheek_h=np.exp(-0.5 * (cheek_d / 22.0) ** 2),
+        cheek_pores=1.0 + 0.5 * np.exp(-0.5 * (cheek_d / 18.0) ** 2),
+        nose_sel=nose_sel,
+        nose=nose,
+        nose_pores=1.0 + 0.8 * nose,
+        ear_sel=ear_sel,
+        ear_h=np.log1p(0.6 * smoothstep(0.1, 0.6, ch("ears")[ear_sel])),
+        lip_sel=lip_sel,
+        lip=lip,
+        lip_pores=1.0 - lip,
+        lip_shade=0.2 * np.exp(-((ch("lip_inner_d")[lip_sel] / 3.0) ** 2)),
+        lip_furrow=0.1 * detail_weight(0.5, texel_mm[lip_sel]),
+        lip_points=pos[:, lip_sel],
+        pores=len(sel) > 0,
+        pore_weight=weight,
+        fine_sel=sel[fine],
+        fine_amp=0.3 * fine_w[fine],
+        fine_points=pos[:, sel[fine]],
+        brow_sel=brow_sel,
+        brow_width=1.0 - 0.55 * np.clip(brow_t, 0, 1),
+        brow_dy=ch("brow_dy")[brow_sel],
+        brow_dh2=ch("brow_dh")[brow_sel] ** 2,
+        brow_taper=0.55 + 0.45 * smoothstep(0.0, 0.2, brow_t),
+        brow_hair_w=detail_weight(0.35, texel_mm[brow_sel]),
+        brow_points=pos[:, brow_sel],
+        lash_sel=lash,
+        lash_alpha=0.45 * smoothstep(1.6, 0.4, ch("eye_d")[lash]),
+        hair_order=hair_order,
+        hair_y=pos[1][hair_order],
+        hair_segments=hair_segments,
+        ear_fade=1.0 - smoothstep(0.1, 0.5, ch("ears")),
+        patch_sel=patch_sel,
+        patch_link=surf.link_at(patch_sel) if surf.link is not None else None,
+        beard_sel=beard_sel[live],
+        beard_top=top[live],
+        beard_bottom=bottom[live],
+        beard_theta=theta_fade[live],
+        beard_cut=cut[live],
+        strand_w=strand_w,
+        brow_strands=_strand_texels(pos, strand_w, brow_sel),
+        beard_strands=_strand_texels(pos, strand_w, beard_sel[live]),
+        inside_f=inside_f,
+        n_inside=int(tm.inside.sum()),
+    )
+    for name, value in vars(plan).items():
+        for a in value if isinstance(value, tuple) else (value,):
+            if isinstance(a, np.ndarray) and a is not pos and name != "surf":  # the surface's own arrays stay as they are
+                a.flags.writeable = False
+    return plan
+
+
+def _strand_texels(pos: np.ndarray, strand_w: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where in ``sel`` the strands octave is resolved (positions), those texels' points and weights."""
+    at = np.flatnonzero(strand_w[sel] > 0)
+    return at, pos[:, sel[at]], strand_w[sel[at]]
+
+
+def _strands(noise: SurfaceNoise, n: int, texels: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """The strands field (n,) float32 at a layer's n texels: noise x detail weight where the octave
+    is resolved (``texels`` from _strand_texels), 0 elsewhere (where its weight is 0)."""
+    at, points, weight = texels
+    out = np.zeros(n, dtype=np.float32)
+    if len(at):
+        out[at] = noise("strands", points, 0.45) * weight
+    return out
+
+
+def _beard_geometry(surf: TexelSurface, g: RegionGeometry, sel: np.ndarray):
+    """The template-only terms of the beard mask at texels ``sel``: cheek line - y and y - jaw
+    line (float64, mm; the jitter is added to them), the fade toward the ears, and the cut-outs
+    (lips, nose, ears), each as :func:`_beard_mask` computes them."""
     pos = surf.points[:, sel]
     y, theta = pos[1], surf.theta[sel]
     ax = np.abs(pos[0])
@@ -98,128 +296,227 @@ def _beard_mask(surf: TexelSurface, g: RegionGeometry, jitter: np.ndarray, sel: 
     top = np.interp(ax, [0.0, 0.8 * mx, 1.25 * mx, 1.9 * mx, 2.6 * mx, 3.0 * mx],
                     [g.nose_base_y - 4.0, my + 13.0, my + 2.0, my + 16.0, g.sideburn_y - 28.0, g.sideburn_y - 22.0])
     bottom = np.interp(theta, [0.0, 50.0, 78.0], [g.chin_y - 20.0, g.chin_y - 10.0, g.ear_bottom_y - 18.0])
-    j = jitter[sel]
-    beard = (smoothstep(-5.0, 5.0, top - y + 3.0 * j) * smoothstep(-6.0, 6.0, y - bottom + 5.0 * j)
-             * (1.0 - smoothstep(72.0, 80.0, theta)))
+    theta_fade = 1.0 - smoothstep(72.0, 80.0, theta)
     lip = 1.0 - smoothstep(-1.5, 1.0, surf.channel("lip_sd")[sel])
-    beard *= ((1.0 - lip) * (1.0 - smoothstep(0.2, 0.6, surf.channel("nose")[sel]))
-              * (1.0 - smoothstep(0.1, 0.5, surf.channel("ears")[sel])))
+    cut = ((1.0 - lip) * (1.0 - smoothstep(0.2, 0.6, surf.channel("nose")[sel]))
+           * (1.0 - smoothstep(0.1, 0.5, surf.channel("ears")[sel])))
+    return top - y, y - bottom, theta_fade, cut
+
+
+def _beard_mask(plan: _Plan, jitter: np.ndarray) -> np.ndarray:
+    """Beard-shadow opacity before density at ``plan.beard_sel``, float32 in [0, 1]; ``jitter``
+    is the patches field there.
+
+    Below a cheek line running from under the nose past the mouth corners up to the sideburns,
+    above a line under the jaw, in front of the ears; not on the lips, the nose or the ears.
+    """
+    beard = (smoothstep(-5.0, 5.0, plan.beard_top + 3.0 * jitter) * smoothstep(-6.0, 6.0, plan.beard_bottom + 5.0 * jitter)
+             * plan.beard_theta)
+    beard *= plan.beard_cut
     return beard.astype(np.float32)
 
 
+_HAIR_KNOTS = np.array([0, 30, 45, 58, 66, 69, 76, 84, 102, 120, 180], dtype=np.float32)  # azimuths, degrees
+# Scalp texels lie above the hairline minus 2.5 mm minus 4 |hairline field| (at most 4 x 1.5, as
+# _JITTER_BOUND): a texel more than _HAIR_REACH below both knots of its segment is never hair.
+_HAIR_REACH = 2.5 + 4.0 * _JITTER_BOUND + 0.5
+
+
+def _hair_heights(g: RegionGeometry, p: AlbedoParams) -> np.ndarray:
+    """(len(_HAIR_KNOTS),) float32 hairline heights, mm, at the knots: the front hairline
+    ``hairline_mm`` above the brows (raised by recession), a temple corner at 45°, down to the
+    sideburn in front of the ear (66-76°), over the ear (84-102°), behind it, to the nape at 180°."""
+    front = g.brow_y + p.hairline_mm + 15.0 * p.recession
+    temple = g.brow_y + p.hairline_mm - 14.0 + 30.0 * p.recession
+    return np.array([front, front - 3.0, temple, front - 40.0 + 20.0 * p.recession, g.sideburn_y + 10.0,
+                     g.sideburn_y - 22.0, g.sideburn_y - 22.0, g.ear_top_y + 6.0, g.ear_top_y + 6.0,
+                     g.ear_bottom_y + 4.0, g.ear_bottom_y - 30.0], dtype=np.float32)
+
+
+def _hair_line(theta: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """float32 height of the scalp hairline, mm, at azimuths ``theta`` (degrees): piecewise
+    linear through ``heights`` at _HAIR_KNOTS."""
+    return np.interp(theta, _HAIR_KNOTS, heights).astype(np.float32)
+
+
+def _hair_candidates(plan: _Plan, heights: np.ndarray) -> np.ndarray:
+    """The texels off the ears that are not too far below the hairline to be hair (unsorted)."""
+    lowest = np.minimum(heights[:-1], heights[1:]) - _HAIR_REACH
+    parts = []
+    for k, floor in enumerate(lowest):
+        s, e = plan.hair_segments[k], plan.hair_segments[k + 1]
+        parts.append(plan.hair_order[s + np.searchsorted(plan.hair_y[s:e], floor, side="right"):e])
+    return np.concatenate(parts)
+
+
 def _mix(rgb: np.ndarray, sel: np.ndarray, alpha: np.ndarray, colour) -> None:
-    """rgb[sel] <- lerp(rgb[sel], colour, alpha) in place; alpha (len(sel),) is clipped to [0, 1]."""
+    """rgb[:, sel] <- lerp(rgb[:, sel], colour, alpha) in place, rgb (3, N); alpha (len(sel),) is
+    clipped to [0, 1]."""
     if len(sel) == 0:
         return
-    a = np.clip(alpha, 0.0, 1.0).astype(np.float32)[:, None]
-    rgb[sel] += (np.asarray(colour, dtype=np.float32)[None] - rgb[sel]) * a
+    a = np.clip(alpha, 0.0, 1.0).astype(np.float32)
+    col = np.broadcast_to(np.asarray(colour, dtype=np.float32), (3,))
+    for c in range(3):
+        x = rgb[c].take(sel)
+        x += (col[c] - x) * a
+        rgb[c, sel] = x
 
 
-def _skin_and_hair(surf: TexelSurface, g: RegionGeometry, p: AlbedoParams, noise: SurfaceNoise, template: Template) -> np.ndarray:
-    """(N, 3) float32 linear RGB at every mapped texel.
+_FIELDS = (("blotch_m", 28.0, 3), ("blotch_h", 22.0, 3), ("mottle", 5.0, 2), ("patches", 7.0, 2), ("hairline", 9.0, 2))
+
+
+def _skin_and_hair(plan: _Plan, g: RegionGeometry, p: AlbedoParams, noise: SurfaceNoise, template: Template,
+                   clock: _Clock) -> np.ndarray:
+    """(3, N) float32 linear RGB at every mapped texel, one row a channel.
 
     Regional layers are evaluated only on the texels near their feature (``*_sel`` index
     arrays); the masks are exactly zero outside those cut-offs.
     """
-    tm = surf.tm
-    n = len(tm.index)
-    pos, texel_mm = surf.points, tm.texel_mm
-    low = _coarse_fields(surf, noise)
-    ch = surf.channel
+    surf = plan.surf
+    n = len(surf.tm.index)
+    pos = surf.points
     f32 = np.float32
 
-    # Chromophores per texel (natural logs of the volume fractions).
-    log_m = f32(np.log(p.melanin)) + f32(p.blotch_melanin) * low["blotch_m"]
-    log_m += f32(0.05) * low["mottle"]
-    log_m += f32(0.08) * ch("face")
-    log_h = f32(np.log(p.hemoglobin)) + f32(p.blotch_hemoglobin) * low["blotch_h"]
+    # Low-frequency fields (wavelengths of 3 mm and up), computed on the coarse atlas; the
+    # mottling everywhere, the hairline and patches only where they are used.
+    base = surf.coarse if surf.coarse is not None else surf
+    names = [f for f in _FIELDS if f[0] != "hairline" or p.scalp_coverage > 0]
+    coarse = {name: noise.fbm(name, base.points, spacing, octaves) for name, spacing, octaves in names}
+    clock("coarse_noise")
+    blotch_m, blotch_h, mottle = surf.upsample_planes(np.stack([coarse["blotch_m"], coarse["blotch_h"], coarse["mottle"]]))
+    patches = np.empty(n, dtype=np.float32)
+    patches[plan.patch_sel] = surf.upsample_planes(coarse["patches"][None], plan.patch_sel, plan.patch_link)[0]
 
-    eye_sel = np.flatnonzero(ch("eye_d") < 27.0)
-    eye_d, eye_dy = ch("eye_d")[eye_sel], ch("eye_dy")[eye_sel]
-    log_m[eye_sel] += np.log1p(p.periorbital * np.exp(-((eye_d / 9.0) ** 2)))
-    log_h[eye_sel] += np.log1p(0.5 * np.exp(-((eye_d / 5.0) ** 2)) * smoothstep(-1.0, 1.0, eye_dy))
-    cheek_sel = np.flatnonzero(ch("cheek_d") < 75.0)
-    cheek_d = ch("cheek_d")[cheek_sel]
-    log_h[cheek_sel] += np.log1p(p.flush * np.exp(-0.5 * (cheek_d / 22.0) ** 2))
-    nose_sel = np.flatnonzero(ch("nose") > 0.1)
-    nose = smoothstep(0.1, 0.7, ch("nose")[nose_sel])
-    log_h[nose_sel] += np.log1p(p.nose_redness * nose)
-    ear_sel = np.flatnonzero(ch("ears") > 0.1)
-    log_h[ear_sel] += np.log1p(0.6 * smoothstep(0.1, 0.6, ch("ears")[ear_sel]))
-    lip = np.zeros(n, dtype=np.float32)
-    lip_sel = np.flatnonzero(ch("lip_sd") < 0.8)
-    lip[lip_sel] = 1.0 - smoothstep(-0.8, 0.8, ch("lip_sd")[lip_sel])
+    # Chromophores per texel (natural logs of the volume fractions).
+    log_m = f32(np.log(p.melanin)) + f32(p.blotch_melanin) * blotch_m
+    log_m += f32(0.05) * mottle
+    log_m += plan.face
+    log_h = f32(np.log(p.hemoglobin)) + f32(p.blotch_hemoglobin) * blotch_h
+
+    log_m[plan.eye_sel] += np.log1p(p.periorbital * plan.eye_m)
+    log_h[plan.eye_sel] += plan.eye_h
+    log_h[plan.cheek_sel] += np.log1p(p.flush * plan.cheek_h)
+    log_h[plan.nose_sel] += np.log1p(p.nose_redness * plan.nose)
+    log_h[plan.ear_sel] += plan.ear_h
+    clock("chromophores")
 
     if p.freckles > 0 or p.moles:
-        log_m += freckles_and_moles(surf, g, template, p)
-    rgb = SkinLUT(p.eumelanin_fraction, p.oxygenation).lookup_log(log_m, log_h)
+        texels, values = freckle_and_mole_texels(surf, g, template, p)
+        log_m[texels] += values
+    clock("spots")
+    rgb = SkinLUT(p.eumelanin_fraction, p.oxygenation).lookup_log_planes(log_m, log_h)
+    clock("skin_lut")
     # Lips: their own layer (thin epidermis, oxygenated blood), blended in by the lip mask.
+    lip_sel = plan.lip_sel
     if len(lip_sel):
-        lips = SkinLUT(p.eumelanin_fraction, LIP_OXYGENATION, LIP_EPIDERMIS_MM).lookup_log(
+        lips = SkinLUT(p.eumelanin_fraction, LIP_OXYGENATION, LIP_EPIDERMIS_MM).lookup_log_planes(
             log_m[lip_sel] + f32(np.log(p.lip_melanin)), log_h[lip_sel] + f32(np.log1p(p.lip_redness)))
         # Darker and moister toward the mouth opening; fine vertical furrows.
-        shade = 0.2 * np.exp(-((ch("lip_inner_d")[lip_sel] / 3.0) ** 2))
-        furrow_w = detail_weight(0.5, texel_mm[lip_sel])
-        shade += 0.1 * furrow_w * smoothstep(0.0, 0.6, noise.stretched("lip_lines", pos[:, lip_sel], (0.5, 5.0, 5.0)))
-        lips *= (1.0 - shade)[:, None]
-        _mix(rgb, lip_sel, lip[lip_sel], 0.0)
-        rgb[lip_sel] += lips * lip[lip_sel, None]
+        shade = plan.lip_shade.copy()
+        shade += plan.lip_furrow * smoothstep(0.0, 0.6, noise.stretched("lip_lines", plan.lip_points, (0.5, 5.0, 5.0)))
+        lips *= 1.0 - shade
+        alpha = np.clip(plan.lip, 0.0, 1.0).astype(np.float32)
+        for c in range(3):
+            x = rgb[c].take(lip_sel)
+            x += (f32(0.0) - x) * alpha
+            x += lips[c] * plan.lip
+            rgb[c, lip_sel] = x
+    clock("lips")
 
     # Pores: sparse pits, stronger on the nose and cheeks, none on the lips.
-    if p.pores > 0:
-        weight = detail_weight(0.55, texel_mm)
-        sel = np.flatnonzero(weight > 0)
-        if len(sel):
-            amount = np.full(n, p.pores, dtype=np.float32)
-            amount[nose_sel] *= 1.0 + 0.8 * nose
-            amount[cheek_sel] *= 1.0 + 0.5 * np.exp(-0.5 * (cheek_d / 18.0) ** 2)
-            amount[lip_sel] *= 1.0 - lip[lip_sel]
-            amount *= weight
-            pts = pos if len(sel) == n else pos[:, sel]
-            pits = smoothstep(0.15, 0.6, noise("pores", pts, 0.55))
-            fine_w = detail_weight(0.3, texel_mm[sel])
-            fine = np.flatnonzero(fine_w > 0.25)  # the finer octave only where it is resolved
-            if len(fine):
-                pits[fine] += 0.3 * fine_w[fine] * noise("pores_fine", pts[:, fine], 0.3)
-            pits *= amount[sel]
-            np.subtract(1.0, pits, out=pits)
-            rgb[sel] *= pits[:, None]
+    # Evaluated at every texel: where the octave is not resolved its weight, and so the amount, is
+    # 0, and the factor exactly 1.
+    if p.pores > 0 and plan.pores:
+        amount = np.full(n, p.pores, dtype=np.float32)
+        amount[plan.nose_sel] *= plan.nose_pores
+        amount[plan.cheek_sel] *= plan.cheek_pores
+        amount[lip_sel] *= plan.lip_pores
+        amount *= plan.pore_weight
+        pits = smoothstep(0.15, 0.6, noise("pores", pos, 0.55))
+        fine = plan.fine_sel
+        if len(fine):  # the finer octave only where it is resolved
+            pits[fine] += plan.fine_amp * noise("pores_fine", plan.fine_points, 0.3)
+        pits *= amount
+        np.subtract(1.0, pits, out=pits)
+        rgb *= pits
+    clock("pores")
 
     # Hair layers over the skin (linear RGB, by opacity), each on the texels it touches.
-    strands = np.zeros(n, dtype=np.float32)
     hair_col = p.hair_color().astype(np.float32)
-    brow_sel = np.flatnonzero((ch("brow_dh") < 12.0) & (np.abs(ch("brow_dy")) < 15.0))
-    brow_w = p.brow_width_mm * (1.0 - 0.55 * np.clip(ch("brow_t")[brow_sel], 0, 1))
-    brow_r = np.sqrt((ch("brow_dy")[brow_sel] + p.brow_offset_mm) ** 2 + ch("brow_dh")[brow_sel] ** 2)
-    brow_t = ch("brow_t")[brow_sel]
-    brow = 1.0 - smoothstep(brow_w - 1.8, brow_w + 1.2, brow_r + 0.8 * low["patches"][brow_sel])
-    brow *= 0.55 + 0.45 * smoothstep(0.0, 0.2, brow_t)  # sparser at the inner end
-    brow_hairs = detail_weight(0.35, texel_mm[brow_sel]) * noise.stretched("brow_hairs", pos[:, brow_sel],
-                                                                              (1.6, 0.35, 0.35))
-    hair_sel = np.zeros(0, dtype=np.int64)
+    brow_sel = plan.brow_sel
+    brow_w = p.brow_width_mm * plan.brow_width
+    brow_r = np.sqrt((plan.brow_dy + p.brow_offset_mm) ** 2 + plan.brow_dh2)
+    brow = 1.0 - smoothstep(brow_w - 1.8, brow_w + 1.2, brow_r + 0.8 * patches[brow_sel])
+    brow *= plan.brow_taper  # sparser at the inner end
+    brow_hairs = plan.brow_hair_w * noise.stretched("brow_hairs", plan.brow_points, (1.6, 0.35, 0.35))
+    clock("brows")
+    hair_sel = _EMPTY
     if p.scalp_coverage > 0:
-        rise = pos[1] - _hair_line(surf, g, p) + 4.0 * low["hairline"]
-        hair_sel = np.flatnonzero((rise > -2.5) & (ch("ears") < 0.5))
-        hair = (smoothstep(-2.5, 2.5, rise[hair_sel]) * (1.0 - smoothstep(0.1, 0.5, ch("ears")[hair_sel])))
-    beard_sel = np.zeros(0, dtype=np.int64)
+        heights = _hair_heights(g, p)
+        mark = np.zeros(n, dtype=bool)
+        mark[_hair_candidates(plan, heights)] = True
+        cand = np.flatnonzero(mark)
+        hairline, patches[cand] = surf.upsample_planes(np.stack([coarse["hairline"], coarse["patches"]]), cand)
+        rise = pos[1][cand] - _hair_line(surf.theta[cand], heights) + 4.0 * hairline
+        scalp = rise > -2.5
+        hair_sel = cand[scalp]
+        hair = smoothstep(-2.5, 2.5, rise[scalp]) * plan.ear_fade[hair_sel]
+    clock("scalp")
+    beard_sel = _EMPTY
     if p.beard:
-        beard_sel = np.flatnonzero((surf.theta < 80.0) & (pos[1] < g.sideburn_y + 5.0) & (pos[1] > g.chin_y - 40.0))
-        beard = _beard_mask(surf, g, low["patches"], beard_sel)
-    touched = np.zeros(n, dtype=bool)
-    for sel in (brow_sel, hair_sel, beard_sel):
-        touched[sel] = True
-    hairy = np.flatnonzero(touched)
-    if len(hairy):
-        strands[hairy] = noise("strands", pos[:, hairy], 0.45) * detail_weight(0.45, texel_mm[hairy])
-    _mix(rgb, brow_sel, p.brow_density * brow * np.clip(0.8 + 0.3 * strands[brow_sel] + 0.5 * brow_hairs, 0, 1),
-         p.brow_color())
-    lash = eye_sel[eye_dy > 0]
-    _mix(rgb, lash, 0.45 * smoothstep(1.6, 0.4, ch("eye_d")[lash]), p.brow_color())
+        beard_sel = plan.beard_sel
+        beard = _beard_mask(plan, patches[beard_sel])
+    clock("beard")
+    # Strands: where the octave is resolved (elsewhere its weight, and so the field, is 0), at each
+    # layer's texels (the few texels two layers share get the same values twice).
+    brow_strands = _strands(noise, len(brow_sel), plan.brow_strands)
     if len(hair_sel):
-        texture = np.clip(0.85 + 0.5 * strands[hair_sel] + 0.1 * low["patches"][hair_sel], 0, 1)
+        hair_strands = _strands(noise, len(hair_sel), _strand_texels(pos, plan.strand_w, hair_sel))
+    if len(beard_sel):
+        beard_strands = _strands(noise, len(beard_sel), plan.beard_strands)
+    clock("strands")
+    _mix(rgb, brow_sel, p.brow_density * brow * np.clip(0.8 + 0.3 * brow_strands + 0.5 * brow_hairs, 0, 1),
+         p.brow_color())
+    _mix(rgb, plan.lash_sel, plan.lash_alpha, p.brow_color())
+    if len(hair_sel):
+        texture = np.clip(0.85 + 0.5 * hair_strands + 0.1 * patches[hair_sel], 0, 1)
         _mix(rgb, hair_sel, p.scalp_coverage * hair * texture, hair_col)
     if len(beard_sel):
-        shadow = 0.75 * hair_col + 0.25 * np.float32([0.05, 0.06, 0.09])
-        texture = np.clip(0.7 + 0.8 * strands[beard_sel] + 0.2 * low["patches"][beard_sel], 0, 1)
+        shadow = 0.75 * hair_col + 0.25 * np.array([0.05, 0.06, 0.09], dtype=np.float32)
+        texture = np.clip(0.7 + 0.8 * beard_strands + 0.2 * patches[beard_sel], 0, 1)
         _mix(rgb, beard_sel, p.beard_density * beard * texture, shadow)
+    clock("hair_mix")
     return rgb
+
+
+_BLOCK = 65536
+
+
+def _atlas_image(plan: _Plan, rgb: np.ndarray) -> np.ndarray:
+    """Clip (3, N) colour to [0, 1] and place it in the (H, W, 3) atlas; unmapped texels get the
+    mean colour of the islands' texels (the float32 running sum in texel order, as
+    ``colours[inside].mean(0)`` makes it)."""
+    tm = plan.surf.tm
+    n = rgb.shape[1]
+    fill = np.full(3, 0.5, np.float32)
+    for c in range(3):
+        plane = rgb[c]
+        np.clip(plane, 0.0, 1.0, out=plane)
+        carry = np.float32(0.0)
+        for s in range(0, n, _BLOCK):
+            # Gutter texels add exactly 0 to the running sum.
+            block = plane[s:s + _BLOCK] * plan.inside_f[s:s + _BLOCK]
+            block[0] += carry
+            np.add.accumulate(block, out=block)
+            carry = block[-1]
+        fill[c] = carry
+    if plan.n_inside:
+        np.true_divide(fill, np.intp(plan.n_inside), out=fill, casting="unsafe")
+    else:
+        fill[:] = 0.5
+    h, w = tm.shape
+    img = np.empty((h * w, 3), dtype=np.float32)
+    img[:] = fill
+    for c in range(3):
+        img[:, c][tm.index] = rgb[c]
+    return img.reshape(h, w, 3)

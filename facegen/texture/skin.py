@@ -200,6 +200,7 @@ class SkinLUT:
         h = np.exp(np.linspace(self.lo[1], self.hi[1], size))
         self.table = skin_rgb(m[:, None], h[None, :], eumelanin_fraction, oxygenation, epidermis_mm).astype(np.float32)
         self.planes = [np.ascontiguousarray(self.table[..., c]).ravel() for c in range(3)]
+        self._corners: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | None = None
 
     def __call__(self, melanin: np.ndarray, hemoglobin: np.ndarray) -> np.ndarray:
         """melanin, hemoglobin: (N,) volume fractions -> (N, 3) float32 linear sRGB."""
@@ -208,24 +209,71 @@ class SkinLUT:
 
     def lookup_log(self, log_melanin: np.ndarray, log_hemoglobin: np.ndarray) -> np.ndarray:
         """Natural logs of the volume fractions (N,) -> (N, 3) float32 linear sRGB."""
+        out = np.empty((len(log_melanin), 3), dtype=np.float32)
+        self.lookup_log_planes(log_melanin, log_hemoglobin, out.T)
+        return out
+
+    def lookup_log_planes(self, log_melanin: np.ndarray, log_hemoglobin: np.ndarray,
+                          out: np.ndarray | None = None) -> np.ndarray:
+        """As :meth:`lookup_log`, one plane per channel: (3, N) float32 (into ``out`` if given).
+
+        At each texel: cell (im, ih) and float64 fractions (am, ah) of its float32 position;
+        ``top = f32(t[k] + f32(t[k + 1] - t[k]) * ah)``, ``bottom`` the same a row further, and
+        ``f32(top + f32(bottom - top) * am)``, float64 inside each step (the products of two
+        float32 values are exact there). Evaluated in blocks of _LUT_CHUNK texels, each texel on
+        its own: the values do not depend on the blocking.
+        """
+        n = len(log_melanin)
+        if out is None:
+            out = np.empty((3, n), dtype=np.float32)
         scale = (self.size - 1) / (self.hi - self.lo)
         last = np.float32(self.size - 1 - 1e-4)
-        fm = np.clip((log_melanin - np.float32(self.lo[0])) * np.float32(scale[0]), 0, last)
-        fh = np.clip((log_hemoglobin - np.float32(self.lo[1])) * np.float32(scale[1]), 0, last)
-        im = fm.astype(np.int32)
-        ih = fh.astype(np.int32)
-        am = fm - im
-        ah = fh - ih
-        k = im * self.size + ih
-        out = np.empty((len(k), 3), dtype=np.float32)
-        for c, plane in enumerate(self.planes):
-            top = plane.take(k)
-            top += (plane.take(k + 1) - top) * ah
-            bottom = plane.take(k + self.size)
-            bottom += (plane.take(k + self.size + 1) - bottom) * ah
-            top += (bottom - top) * am
-            out[:, c] = top
+        lo_m, lo_h = np.float32(self.lo[0]), np.float32(self.lo[1])
+        sc_m, sc_h = np.float32(scale[0]), np.float32(scale[1])
+        corners = self._corner_views()
+        f32, f64 = np.float32, np.float64
+        for s in range(0, n, _LUT_CHUNK):
+            e = min(n, s + _LUT_CHUNK)
+            fm = np.clip((log_melanin[s:e] - lo_m) * sc_m, 0, last)
+            fh = np.clip((log_hemoglobin[s:e] - lo_h) * sc_h, 0, last)
+            im = fm.astype(np.int32)
+            ih = fh.astype(np.int32)
+            am = (fm - im.astype(f32)).astype(f64)  # exact: a float32 minus its integer part
+            ah = (fh - ih.astype(f32)).astype(f64)
+            k32 = im * self.size
+            k32 += ih
+            k = k32.astype(np.intp)
+            for c, (p0, d0, p1, d1) in enumerate(corners):
+                top = d0.take(k)
+                top *= ah
+                top += p0.take(k)
+                bottom = d1.take(k)
+                bottom *= ah
+                bottom += p1.take(k)
+                top32 = top.astype(f32)
+                step = bottom.astype(f32)
+                step -= top32
+                mixed = step.astype(f64)
+                mixed *= am
+                mixed += top32
+                out[c, s:e] = mixed
         return out
+
+    def _corner_views(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per channel, in float64: the table at k, its float32 step to k + 1, the table at
+        k + size and its step to k + size + 1 (the differences a lookup takes, made once)."""
+        if self._corners is None:
+            sz = self.size
+            corners = []
+            for p in self.planes:
+                step = np.append(p[1:] - p[:-1], np.float32(0)).astype(np.float64)
+                p64 = p.astype(np.float64)
+                corners.append((p64, step, p64[sz:], step[sz:]))
+            self._corners = corners
+        return self._corners
+
+
+_LUT_CHUNK = 32768
 
 
 HAIR_FLOOR = 0.01

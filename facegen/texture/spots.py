@@ -7,13 +7,15 @@ the triangle centroids.
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .noise import smoothstep
 from .params import AlbedoParams
-from .regions import RegionGeometry
+from .regions import RegionGeometry, region_geometry
 from .surface import TexelSurface
 
 if TYPE_CHECKING:
@@ -34,28 +36,30 @@ def _sample_on_surface(rng: np.random.Generator, template: Template, g: RegionGe
 
 
 def _spots(surf: TexelSurface, g: RegionGeometry, tri: np.ndarray, centres: np.ndarray, radii: np.ndarray,
-           strengths: np.ndarray) -> np.ndarray:
-    """Sum over round spots of strength * smoothstep(r, r / 2, distance), per texel (N,) float32.
+           strengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sum over round spots of strength * smoothstep(r, r / 2, distance) at the texels they reach:
+    (texels (K,) sorted, values (K,) float32); every other texel gets 0.
 
     A spot smaller than its texels is widened to 0.7 texel with its strength scaled by the area
-    ratio, so small spots fade instead of aliasing.
+    ratio, so small spots fade instead of aliasing. Each texel's terms are summed in float64 in
+    spot order, then rounded to float32.
     """
-    out = np.zeros(len(surf.tm.index), dtype=np.float32)
+    none = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32)
     if len(centres) == 0:
-        return out
+        return none
     texel_mm = surf.tri_texel_mm[tri]
     r = np.maximum(radii, 0.7 * texel_mm)
     strengths = strengths * (radii / r) ** 2
     near = g.tri_tree.query_ball_point(centres, r + g.tri_reach.max())
     spot = np.repeat(np.arange(len(centres)), [len(x) for x in near])
-    cand = np.fromiter((t for x in near for t in x), dtype=np.int64, count=len(spot))
+    cand = np.concatenate([np.asarray(x, dtype=np.int64) for x in near]) if len(spot) else np.zeros(0, np.int64)
     ok = np.linalg.norm(g.tri_centroid[cand] - centres[spot], axis=1) < r[spot] + g.tri_reach[cand]
     spot, cand = spot[ok], cand[ok]
     starts, stops = surf.tri_start[cand], surf.tri_start[cand + 1]
     counts = stops - starts
     total = int(counts.sum())
     if total == 0:
-        return out
+        return none
     # Expand each (spot, triangle) pair into the triangle's texels.
     pair = np.repeat(np.arange(len(cand)), counts)
     within = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
@@ -63,33 +67,84 @@ def _spots(surf: TexelSurface, g: RegionGeometry, tri: np.ndarray, centres: np.n
     s = spot[pair]
     d = np.linalg.norm(surf.tm.positions[texel] - centres[s].astype(np.float32), axis=1)
     value = strengths[s] * smoothstep(r[s], 0.5 * r[s], d)
-    out += np.bincount(texel, weights=value, minlength=len(out)).astype(np.float32)
-    return out
+    n = len(surf.tm.index)
+    if total > n // 16:  # dense: one bin per texel
+        sums = np.bincount(texel, weights=value, minlength=n)
+        texels = np.flatnonzero(np.bincount(texel, minlength=n))
+        return texels, sums[texels].astype(np.float32)
+    texels, inverse = np.unique(texel, return_inverse=True)
+    return texels, np.bincount(inverse, weights=value, minlength=len(texels)).astype(np.float32)
 
 
-def freckles_and_moles(surf: TexelSurface, g: RegionGeometry, template: Template, p: AlbedoParams) -> np.ndarray:
-    """Log-melanin increments (N,) float32 of freckles (sun-exposed face) and moles (face, neck).
+def _sum_sparse(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Sum sparse float32 texel values (each part's texels unique and sorted) in part order, in float32."""
+    parts = [pt for pt in parts if len(pt[0])]
+    if not parts:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32)
+    if len(parts) == 1:
+        return parts[0]
+    texels = np.unique(np.concatenate([t for t, _ in parts]))
+    out = np.zeros(len(texels), dtype=np.float32)
+    for t, v in parts:
+        out[np.searchsorted(texels, t)] += v
+    return texels, out
+
+
+def freckle_and_mole_texels(surf: TexelSurface, g: RegionGeometry, template: Template,
+                            p: AlbedoParams) -> tuple[np.ndarray, np.ndarray]:
+    """Log-melanin increments of freckles (sun-exposed face) and moles (face, neck), sparse:
+    (texels (K,) sorted, float32 values (K,)); every other texel's increment is 0.
 
     Freckles: Poisson(900 x density) spots of radius 0.3-2 mm (log-normal around 0.6 mm), on
     the nose, cheeks and forehead. Moles: ``p.moles`` spots of radius 0.6-2 mm anywhere but
-    the ears and lips, much darker.
+    the ears and lips, much darker. Where both reach a texel its value is
+    float32(freckles) + float32(moles).
     """
     rng = np.random.default_rng([p.noise_seed, 7])
+    weights = _spot_weights(template)
+    tris = template.tris
+    parts = []
+    if p.freckles > 0:
+        region_v, region_t = weights.freckle_vertex, weights.freckle_tri
+        count = int(rng.poisson(900.0 * p.freckles))
+        tri, centres = _sample_on_surface(rng, template, g, region_t, count)
+        radii = np.clip(rng.lognormal(np.log(0.6), 0.4, len(tri)), 0.3, 2.0)
+        strengths = rng.uniform(0.2, 0.8, len(tri)) * region_v[tris[tri]].mean(1)
+        parts.append(_spots(surf, g, tri, centres, radii, strengths))
+    if p.moles:
+        tri, centres = _sample_on_surface(rng, template, g, weights.mole_tri, p.moles)
+        parts.append(_spots(surf, g, tri, centres, rng.uniform(0.6, 2.0, len(tri)), rng.uniform(1.2, 2.3, len(tri))))
+    return _sum_sparse(parts)
+
+
+def freckles_and_moles(surf: TexelSurface, g: RegionGeometry, template: Template, p: AlbedoParams) -> np.ndarray:
+    """:func:`freckle_and_mole_texels` as a dense (N,) float32 array of log-melanin increments."""
+    out = np.zeros(len(surf.tm.index), dtype=np.float32)
+    texels, values = freckle_and_mole_texels(surf, g, template, p)
+    out[texels] = values
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _SpotWeights:
+    """Template-only placement weights: per vertex and triangle for freckles, per triangle for moles."""
+
+    freckle_vertex: np.ndarray
+    freckle_tri: np.ndarray
+    mole_tri: np.ndarray
+
+
+@functools.lru_cache(maxsize=4)
+def _spot_weights(template: Template) -> _SpotWeights:
+    g = region_geometry(template)
     vch = g.vertex
     idx = {name: k for k, name in enumerate(RegionGeometry.CHANNELS)}
     tris = template.tris
-    out = np.zeros(len(surf.tm.index), dtype=np.float32)
-    if p.freckles > 0:
-        region_v = np.clip(vch[:, idx["nose"]] + np.exp(-0.5 * (vch[:, idx["cheek_d"]] / 30.0) ** 2)
-                           + 0.6 * vch[:, idx["forehead"]], 0, 1) * vch[:, idx["face"]]
-        region_v *= vch[:, idx["lip_sd"]] > 1.0
-        count = int(rng.poisson(900.0 * p.freckles))
-        tri, centres = _sample_on_surface(rng, template, g, region_v[tris].mean(1), count)
-        radii = np.clip(rng.lognormal(np.log(0.6), 0.4, len(tri)), 0.3, 2.0)
-        strengths = rng.uniform(0.2, 0.8, len(tri)) * region_v[tris[tri]].mean(1)
-        out += _spots(surf, g, tri, centres, radii, strengths)
-    if p.moles:
-        allowed = (vch[:, idx["ears"]] < 0.1) & (vch[:, idx["lip_sd"]] > 2.0)
-        tri, centres = _sample_on_surface(rng, template, g, allowed[tris].all(1).astype(np.float64), p.moles)
-        out += _spots(surf, g, tri, centres, rng.uniform(0.6, 2.0, len(tri)), rng.uniform(1.2, 2.3, len(tri)))
+    region_v = np.clip(vch[:, idx["nose"]] + np.exp(-0.5 * (vch[:, idx["cheek_d"]] / 30.0) ** 2)
+                       + 0.6 * vch[:, idx["forehead"]], 0, 1) * vch[:, idx["face"]]
+    region_v *= vch[:, idx["lip_sd"]] > 1.0
+    allowed = (vch[:, idx["ears"]] < 0.1) & (vch[:, idx["lip_sd"]] > 2.0)
+    out = _SpotWeights(region_v, region_v[tris].mean(1), allowed[tris].all(1).astype(np.float64))
+    for a in (out.freckle_vertex, out.freckle_tri, out.mole_tri):
+        a.flags.writeable = False
     return out

@@ -32,7 +32,9 @@ class TexelSurface:
     theta:     (N,) float32 azimuth about the head's vertical axis, degrees in [0, 180]
                (0 = straight ahead, 90 = the ears, 180 = the back of the head)
     coarse:    the coarse TexelSurface low-frequency fields are computed on, or None (use this one)
-    link:      (N, 4) int64 coarse flat indices and (N, 4) float32 weights (bilinear), or None
+    link:      (N,) intp coarse flat index of each texel's top-left bilinear corner (the others
+               are +1, +W and +W+1, W the coarse atlas width) and (4, N) float32 weights of
+               the four corners in that order, or None
     tri_order, tri_start: texels sorted by triangle and CSR offsets (T + 1,)
     tri_texel_mm: (T,) texel footprint per triangle, mm
     """
@@ -54,15 +56,55 @@ class TexelSurface:
         """Coarse per-texel values (Nc, C) -> (N, C) at this surface's texels (bilinear in the atlas)."""
         if self.link is None:
             return coarse_values
+        planes = self.upsample_planes(np.ascontiguousarray(np.asarray(coarse_values, dtype=np.float32).T))
+        return np.ascontiguousarray(planes.T)
+
+    def upsample_planes(self, coarse_planes: np.ndarray, sel: np.ndarray | None = None,
+                        link: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """Coarse per-texel values, one row a channel (C, Nc) -> (C, N) at this surface's texels,
+        or (C, len(sel)) at the texels ``sel`` only (``link``: ``self.link_at(sel)``, if kept).
+
+        Bilinear in the atlas: ((v0 w0 + v1 w1) + v2 w2) + v3 w3 in float32 at every texel, in
+        blocks that stay in cache; each texel on its own, so a subset gets the same values.
+        """
+        coarse_planes = np.asarray(coarse_planes, dtype=np.float32)
+        if self.link is None:
+            return coarse_planes if sel is None else coarse_planes[:, sel]
+        assert self.coarse is not None
         h, w = self.coarse.tm.shape
-        img = np.zeros((h * w, coarse_values.shape[1]), dtype=np.float32)
-        img[self.coarse.tm.index] = coarse_values
-        idx, wts = self.link
-        out = np.take(img, idx[:, 0], axis=0)
-        out *= wts[:, :1]
-        for k in range(1, 4):
-            out += np.take(img, idx[:, k], axis=0) * wts[:, k : k + 1]
+        first, wts = link if link is not None else self.link if sel is None else self.link_at(sel)
+        n = len(first)
+        out = np.empty((len(coarse_planes), n), dtype=np.float32)
+        images = np.zeros((len(coarse_planes), h * w + w + 1), dtype=np.float32)
+        images[:, self.coarse.tm.index] = coarse_planes
+        corners = [(img, img[1:], img[w:], img[w + 1:]) for img in images]
+        for s in range(0, n, _UPSAMPLE_CHUNK):
+            e = min(n, s + _UPSAMPLE_CHUNK)
+            k = first[s:e]
+            w0, w1, w2, w3 = wts[0, s:e], wts[1, s:e], wts[2, s:e], wts[3, s:e]
+            for c, (v0, v1, v2, v3) in enumerate(corners):
+                acc = v0.take(k)
+                acc *= w0
+                term = v1.take(k)
+                term *= w1
+                acc += term
+                term = v2.take(k)
+                term *= w2
+                acc += term
+                term = v3.take(k)
+                term *= w3
+                acc += term
+                out[c, s:e] = acc
         return out
+
+    def link_at(self, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The bilinear link (see ``link``) of the texels ``sel`` only."""
+        assert self.link is not None
+        first, wts = self.link
+        return first[sel], wts[:, sel]
+
+
+_UPSAMPLE_CHUNK = 32768
 
 
 def texel_surface(template: Template, tile_px: int, gutter_px: int | None = None) -> TexelSurface:
@@ -94,7 +136,8 @@ def _texel_surface(template: Template, tile_px: int, gutter: int) -> TexelSurfac
 
 
 def _bilinear_link(tm: atlas_mod.TexelMap, coarse_tile: int) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear weights from a coarse atlas (coarse_tile high) to the texel centres of ``tm``."""
+    """Bilinear weights from a coarse atlas (coarse_tile high) to the texel centres of ``tm``:
+    (N,) flat index of the top-left corner and (4, N) float32 corner weights."""
     h, w = tm.shape
     rows, cols = np.divmod(tm.index, w)
     f = coarse_tile / tm.tile_px
@@ -105,6 +148,6 @@ def _bilinear_link(tm: atlas_mod.TexelMap, coarse_tile: int) -> tuple[np.ndarray
     y0 = np.clip(np.floor(y).astype(np.int64), 0, hc - 2)
     fx = np.clip(x - x0, 0, 1).astype(np.float32)
     fy = np.clip(y - y0, 0, 1).astype(np.float32)
-    idx = np.stack([y0 * wc + x0, y0 * wc + x0 + 1, (y0 + 1) * wc + x0, (y0 + 1) * wc + x0 + 1], 1)
-    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
-    return idx, wts
+    first = (y0 * wc + x0).astype(np.intp)  # corners: first, first + 1, first + wc, first + wc + 1
+    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy])
+    return first, wts
