@@ -53,11 +53,9 @@ import numpy as np
 from scipy import linalg
 
 from . import atlas as atlas_mod
-from .masks import RegionMasks, check_mask_size, region_masks  # noqa: F401 (RegionMasks re-exported)
+from .masks import RegionMasks, check_mask_size, rasterize, region_masks, texel_fields  # noqa: F401 (RegionMasks re-exported)
 from .pixels import high_frequency_energy  # noqa: F401 (re-exported)
-from .regions import RegionGeometry, region_geometry
 from .skin import ita_degrees, linear_rgb_to_lab, linear_to_srgb
-from .surface import texel_surface
 
 if TYPE_CHECKING:
     from ..template import Template
@@ -353,11 +351,7 @@ def full_region_masks(template: Template, tile_px: int) -> dict:
     nose, chin and the rest of the face part off lips and eyes), lips (vermilion), eyes (the
     lids, within 12 mm of the lid contour), scalp (above the ears' top, off the face), neck
     (below the jaw line, off the face and ears)."""
-    surf = texel_surface(template, int(tile_px), 0)
-    g = region_geometry(template)
-    ch = {n: surf.channels[:, k] for k, n in enumerate(RegionGeometry.CHANNELS)}
-    y = surf.tm.positions[:, 1]
-    inside = surf.tm.inside
+    surf, g, ch, y = texel_fields(template, tile_px)
     sel = {
         "face": (ch["face"] > 0.7) & (ch["lip_sd"] > 3.0) & (ch["eye_d"] > 12.0) & (ch["brow_dh"] > 8.0),
         "lips": (ch["lip_sd"] < -0.5) & (ch["lip_inner_d"] > 1.0),
@@ -365,13 +359,7 @@ def full_region_masks(template: Template, tile_px: int) -> dict:
         "scalp": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y > g.ear_top_y + 10.0),
         "neck": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y < g.chin_y - 15.0),
     }
-    h, w = surf.tm.shape
-    out = {}
-    for name, m in sel.items():
-        img = np.zeros(h * w, bool)
-        img[surf.tm.index[m & inside]] = True
-        out[name] = img.reshape(h, w)
-    return out
+    return rasterize(surf, sel)
 
 
 @functools.lru_cache(maxsize=2)

@@ -26,31 +26,40 @@ class RegionMasks:
     inside: np.ndarray
 
 
+def texel_fields(template: Template, tile_px: int):
+    """The per-texel inputs of a region selection: the texel surface at ``tile_px``, the region
+    geometry, its channels by name (per island texel) and the texels' height y (mm)."""
+    surf = texel_surface(template, int(tile_px), 0)
+    ch = {n: surf.channels[:, k] for k, n in enumerate(RegionGeometry.CHANNELS)}
+    return surf, region_geometry(template), ch, surf.tm.positions[:, 1]
+
+
+def rasterize(surf, sel: dict) -> dict:
+    """Per-texel selections (island texels) -> (H, W) bool atlas masks, inside the islands."""
+    h, w = surf.tm.shape
+    out = {}
+    for name, m in sel.items():
+        img = np.zeros(h * w, bool)
+        img[surf.tm.index[m & surf.tm.inside]] = True
+        out[name] = img.reshape(h, w)
+    return out
+
+
 @functools.lru_cache(maxsize=4)
 def region_masks(template: Template, tile_px: int) -> RegionMasks:
     """Forehead (its part), cheeks (within 18 mm of the cheek centres, off the lips and nose),
     lips (inside the outer lip contour, outside the inner one), scalp (off the face, above the
     ears' top), from the procedural model's per-vertex geometry. Kept per (template, size)."""
-    surf = texel_surface(template, int(tile_px), 0)
-    g = region_geometry(template)
-    ch = {n: surf.channels[:, k] for k, n in enumerate(RegionGeometry.CHANNELS)}
-    y = surf.tm.positions[:, 1]
-    inside = surf.tm.inside
+    surf, g, ch, y = texel_fields(template, tile_px)
     sel = {
         "forehead": (ch["forehead"] > 0.5) & (ch["brow_dy"] > 8.0),
         "cheeks": (ch["cheek_d"] < 18.0) & (ch["lip_sd"] > 4.0) & (ch["nose"] < 0.3) & (ch["eye_d"] > 6.0),
         "lips": (ch["lip_sd"] < -0.5) & (ch["lip_inner_d"] > 1.0),
         "scalp": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y > g.ear_top_y + 10.0),
     }
-    h, w = surf.tm.shape
-    masks = {}
-    for name, m in sel.items():
-        img = np.zeros(h * w, bool)
-        img[surf.tm.index[m & inside]] = True
-        masks[name] = img.reshape(h, w)
-    inside_img = np.zeros(h * w, bool)
-    inside_img[surf.tm.index[inside]] = True
-    return RegionMasks(int(tile_px), masks, inside_img.reshape(h, w))
+    masks = rasterize(surf, sel)
+    inside = rasterize(surf, {"inside": np.ones(len(y), bool)})["inside"]
+    return RegionMasks(int(tile_px), masks, inside)
 
 
 def check_mask_size(masks: RegionMasks, h: int) -> RegionMasks:
