@@ -12,7 +12,10 @@ training seed 0 nor the held-out seed 1). Per source:
 Every source's maps are rounded to 8-bit sRGB first, as they are stored (the real maps are); the
 procedural maps at 128 px go through the very function that made the sets' training stacks
 (facegen.texture.albedoset.stack_item: the float painting shrunk in linear light, rounded once),
-so they and the floors' maps differ only in which people they show.
+so they and the floors' maps differ only in which people they show. A GAN source with an x8
+stage is measured the same way: its shipped full-size maps (x8 stage, seams blended, 8-bit)
+shrunk by stack_item, not the generator's output before the stage, which lacks the detail the
+stacks hold (its finest band at 128 px is 10 dB under the real maps').
 
 * at the GAN's resolution (128 px tiles): Fréchet
   distance and KID of the 116-d atlas features, region CIELAB Fréchet, tone coverage,
@@ -174,6 +177,7 @@ def main() -> None:
 
     from facegen.template import load_template
     from facegen.texture import from_srgb8, load_albedo_set, to_srgb8
+    from facegen.texture.albedoset import stack_item
     from facegen.texture.evaluate import (
         full_res_features,
         full_res_report,
@@ -211,12 +215,19 @@ def main() -> None:
             up = None
         else:
             G, up = gan_source(rest)
-            low8 = to_srgb8(sample_albedo(G, args.count, 0))
-            for i in range(n_full):
-                t = time.perf_counter()
-                enc = sample_encoded(G, 1, 0, start=i, upscaler=up, template=template)[0]
-                times.append(time.perf_counter() - t)
-                full_maps.append(from_srgb8(to_srgb8(srgb_to_linear(enc))))
+            if up is None:
+                low8 = to_srgb8(sample_albedo(G, args.count, 0))
+            else:  # the shipped full-size maps, shrunk as the sets' stacks are (as the procedural maps are)
+                lows = []
+                for i in range(args.count):
+                    t = time.perf_counter()
+                    enc = sample_encoded(G, 1, 0, start=i, upscaler=up, template=template)[0]
+                    times.append(time.perf_counter() - t)
+                    shipped = from_srgb8(to_srgb8(srgb_to_linear(enc)))
+                    lows.append(stack_item(shipped, 128))
+                    if i < n_full:
+                        full_maps.append(shipped)
+                low8 = np.stack(lows)
         low = from_srgb8(low8)
         crops[name] = full_maps[0]
         q = texture_report(template, low, train, held, generated_full=np.stack(full_maps), seed=0,

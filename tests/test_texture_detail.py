@@ -77,3 +77,48 @@ def test_detail_stage_folders_load_and_sample_byte_identically(noisy_set, tmp_pa
     r = run("texture", "sample", "--count", 2, "--seed", 3, "--out", tmp_path / "s", "--model", gan,
             "--upscaler", tmp_path / "bic")
     assert r.exit_code == 0, r.output
+
+
+def test_source_scale_draws_the_scales_a_coarser_input_lacks(tmp_path):
+    """Maps whose detail is blobs of a few px, between a x16 and a x8 shrink: a synthesizer for
+    inputs decoded from half-size parameter maps (source_scale 2) has bands up to 16 px and gives
+    them back their energy at those scales; one for source_scale 1 has no such bands."""
+    import json
+
+    from scipy import ndimage
+
+    from facegen.io.images import write_image
+    from facegen.texture.detail import DetailConfig, source_input
+
+    rng = np.random.default_rng(0)
+    folder = tmp_path / "blobs"
+    folder.mkdir()
+    items = []
+    for i in range(5):
+        noise = ndimage.gaussian_filter(rng.standard_normal((128, 256)), 3.0, mode="wrap")
+        img = np.clip(0.5 + 0.1 * (noise / noise.std())[..., None] * np.array([1.0, 0.8, 0.6]), 0, 1)
+        write_image(folder / f"albedo_0_{i}.png", np.round(img * 255).astype(np.uint8))
+        items.append({"index": i, "file": f"albedo_0_{i}.png"})
+    (folder / "albedo.json").write_text(json.dumps({
+        "format": "facegen-albedo", "version": 1, "source": "procedural", "count": 5, "tile_px": 128, "width": 256,
+        "height": 128, "template": {"name": "test", "hash": "test"}, "items": items}))
+    data = load_albedo_set(folder)
+    model = fit_detail(data, None, maps=4, source_scale=2, progress=False)
+    assert model.cfg.bands == 5 and model.cfg.sigmas[-1] == 16.0
+    assert DetailConfig(**model.cfg.to_json()) == model.cfg
+    assert "source_scale" not in DetailConfig().to_json()  # older folders' configs stay as they are
+
+    def mid_energy(x):  # the band the input lacks: between 4 and 16 px
+        lum = x.mean(2)
+        return float(np.square(ndimage.gaussian_filter(lum, 4.0) - ndimage.gaussian_filter(lum, 16.0)).mean())
+
+    hr = data.image(4, linear=False).astype(np.float32) / 255.0  # not fitted on
+    t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
+    base = bicubic_up(source_input(t, 8, 2), 8).clamp(0, 1)[0].permute(1, 2, 0).numpy()
+    base = base + BicubicDetail(model).layout[0].permute(1, 2, 0).numpy()
+    assert mid_energy(base) < 0.3 * mid_energy(hr)
+    out = model.synthesize(np.clip(base, 0, 1), 0, 0)
+    assert 0.6 < mid_energy(out) / mid_energy(hr) < 1.6
+    with pytest.raises(BadInputError) as e:
+        DetailConfig(source_scale=3)
+    assert e.value.key == "detail.source_scale"

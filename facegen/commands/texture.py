@@ -108,6 +108,13 @@ def data_import_albedo(folder, out, size, train_size, overwrite, src):
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--mean-base", is_flag=True,
               help="Generate maps as the training maps' mean plus what the network adds (docs/textures.md).")
+@click.option("--low-rank", type=click.IntRange(min=0), default=0, show_default=True,
+              help="With --mean-base: low frequencies only from the training maps' K principal modes, "
+                   "the network adding detail above them (docs/textures.md).")
+@click.option("--low-sigma", type=click.FloatRange(min=0, min_open=True), default=2.0, show_default=True,
+              help="Blur (texels) splitting low from high frequencies for --low-rank.")
+@click.option("--fill-outside", is_flag=True,
+              help="skin-params: decoded texels off the UV islands get the map's mean island colour.")
 @click.option("--output", type=click.Choice(["rgb", "skin-params"]), default="rgb", show_default=True,
               help="What G makes: sRGB atlases, or skin-model parameter maps (melanin, hemoglobin, hair, "
                    "residual; colour by texture/skinparams.py), the maps fitted per texel for training.")
@@ -121,8 +128,8 @@ def data_import_albedo(folder, out, size, train_size, overwrite, src):
 @click.option("--threads", type=click.IntRange(min=1), help="torch threads (default: torch's own choice).")
 @user_errors
 def train_texture(data, out, height, latent, mapping_layers, channel_base, channel_max, kimg, minutes, batch_size,
-                  lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, output, decode_scale, checkpoint_minutes,
-                  sample_minutes, resume, dry_run, src, threads):
+                  lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, low_rank, low_sigma, fill_outside, output, decode_scale,
+                  checkpoint_minutes, sample_minutes, resume, dry_run, src, threads):
     """Train the StyleGAN2-ADA-style texture generator on an albedo set.
 
     Writes weights.safetensors + config.json (the EMA generator) every --checkpoint-minutes,
@@ -138,7 +145,8 @@ def train_texture(data, out, height, latent, mapping_layers, channel_base, chann
 
     arch = GanConfig(height=height, width=2 * height, z_dim=latent, w_dim=latent, mapping_layers=mapping_layers,
                      channel_base=channel_base, channel_max=channel_max, mean_base=mean_base, output=output,
-                     channels=3 if output == "rgb" else 10, decode_scale=decode_scale)
+                     channels=3 if output == "rgb" else 10, decode_scale=decode_scale, low_rank=low_rank,
+                     low_sigma=low_sigma, fill_outside=fill_outside)
     cfg = GanTrainConfig(batch_size=batch_size, lr=lr, kimg=kimg, max_minutes=minutes, r1_gamma=gamma, ada=ada,
                          ada_target=ada_target, ada_kimg=ada_kimg, seed=seed,
                          checkpoint_minutes=checkpoint_minutes, sample_minutes=sample_minutes)
@@ -241,7 +249,7 @@ def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, u
     from ..io.modelstore import resolve_model
     from ..template import load_template
     from ..texture import from_srgb8, load_albedo_set
-    from ..texture.evaluate import seam_report, texture_report, upscaled_samples
+    from ..texture.evaluate import seam_report, shipped_samples, texture_report
     from ..texture.sample import DEFAULT_UPSCALER, load_texture_gan, load_upscaler, sample_albedo
 
     template = load_template(src)
@@ -263,14 +271,17 @@ def eval_texture(model_name, upscaler_name, no_upscaler, data, heldout, count, u
         raise BadInputError("needs at least 2 held-out maps", path=heldout)
     from ..texture.pixels import to_srgb8
 
-    # as stored and shipped: 8-bit sRGB (the real maps are; float maps differ in the finest bands)
-    gen = from_srgb8(to_srgb8(sample_albedo(G, count, seed)))
+    # as stored and shipped: 8-bit sRGB (the real maps are; float maps differ in the finest bands).
+    # With an x8 stage the atlas measures see the shipped full-size maps shrunk as the sets' stacks
+    # are: the generator's own output lacks the detail the stage adds, which the stacks hold.
     gen_full, gen_raw, held_full = None, None, None
     if up is not None:
-        gen_full, gen_raw = upscaled_samples(G, up, template, max(min(count, 16), full_maps), seed)
-        gen_full = from_srgb8(to_srgb8(gen_full))
+        gen, full, raw = shipped_samples(G, up, template, count, seed, px, keep_full=max(min(count, 16), full_maps))
+        gen_full, gen_raw = np.stack(full), np.stack(raw)
         held_full = [held_set.image(i, linear=False).astype(np.float32) / 255.0
                      for i in range(min(upscaler_maps, len(held_set)))]
+    else:
+        gen = from_srgb8(to_srgb8(sample_albedo(G, count, seed)))
     r = texture_report(template, gen, train, held, generated_full=gen_full, upscaler=up,
                        heldout_full_srgb=held_full, seed=seed)
     if gen_raw is not None:
@@ -391,11 +402,14 @@ def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr
 @click.option("--hair-px", type=click.IntRange(min=0), default=64, show_default=True,
               help="Condition the detail on the maps' hair opacity, fitted at this tile size (skin parameters); "
                    "0: on the layout alone.")
+@click.option("--source-scale", type=click.Choice(["1", "2", "4"]), default="1", show_default=True,
+              help="Bicubic base only: the input holds what the map shrunk this much further holds (2 for a "
+                   "skin-parameter generator decoding at twice its size), and the detail covers those scales too.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing folder at --out.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
-def train_detail_cmd(data, upscaler_name, out, maps, hair_px, seed, overwrite, src):
+def train_detail_cmd(data, upscaler_name, out, maps, hair_px, source_scale, seed, overwrite, src):
     """Fit the x8 stage's detail synthesizer (texture/detail.py) to an albedo set's full-size maps.
 
     
@@ -424,9 +438,10 @@ def train_detail_cmd(data, upscaler_name, out, maps, hair_px, seed, overwrite, s
 
         stack = skin_param_stack(dataset, hair_px, load_template(src))
         hair = (np.clip(np.asarray(stack[:maps, 2]), -1, 1) + 1) * 0.5
-    model = fit_detail(dataset, up, maps=maps, hair_maps=hair, seed=seed)
+    model = fit_detail(dataset, up, maps=maps, hair_maps=hair, seed=seed, source_scale=int(source_scale))
     extra = {"data": str(data), "maps": min(maps, len(dataset)), "hair_px": hair_px, "seed": seed,
-             "energy_calibration": round(model.calibration, 4),
+             "energy_calibration": round(model.calibration, 4), "band_gains": list(model.band_gains),
+             "source_scale": int(source_scale),
              "seconds": round(time.time() - t0, 1),
              "dataset": {k: dataset.meta.get(k) for k in ("source", "count", "tile_px")}}
     if up is None:

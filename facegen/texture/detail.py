@@ -33,6 +33,7 @@ configuration under ``detail`` in its config.json), so the x8 stage is one model
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,9 +43,10 @@ import torch
 import torch.nn.functional as F
 
 from ..core.errors import BadInputError
+from .upscaler import atlas_downscale
 
 BAND_SIGMAS = (0.0, 1.0, 2.0, 4.0)  # band b is G_{s_b} - G_{s_{b+1}} (s = 0: the image itself)
-N_BANDS = len(BAND_SIGMAS) - 1
+N_BANDS = len(BAND_SIGMAS) - 1  # of a source_scale 1 model; DetailConfig.sigmas in general
 QUANTILES = np.linspace(0.0, 1.0, 65)
 _STREAM = 0x5D37A11  # the detail's own random stream of an item (independent of z and the GAN noise)
 
@@ -52,21 +54,42 @@ _STREAM = 0x5D37A11  # the detail's own random stream of an item (independent of
 @dataclass(frozen=True)
 class DetailConfig:
     """grid: (h, w) of the amplitude maps; tile: noise tile size; variants: tiles per band;
-    scale: output px per grid px (1024-px tiles over a 128-px grid: 8)."""
+    scale: output px per grid px (1024-px tiles over a 128-px grid: 8);
+    source_scale: how much coarser than the grid the input's own content is (1: an atlas that
+    holds what a real map shrunk to the grid holds; 2: one decoded from parameter maps at half
+    the grid, as the skin-parameter generator's are, whose finest grid-px content is missing too).
+    The bands reach up to ``scale * source_scale`` output px, so the synthesizer draws what the
+    input cannot hold at every scale it lacks."""
 
     grid: tuple[int, int] = (128, 256)
     scale: int = 8
     tile: int = 256
     variants: int = 4
+    source_scale: int = 1
 
     def __post_init__(self):
         object.__setattr__(self, "grid", tuple(int(v) for v in self.grid))
         if self.scale < 1 or self.tile < 16 or self.variants < 1 or min(self.grid) < 1:
             raise BadInputError("expected scale >= 1, tile >= 16, variants >= 1", key="detail")
+        ss = self.source_scale
+        if ss < 1 or ss & (ss - 1):
+            raise BadInputError(f"source_scale must be a power of 2, got {ss}", key="detail.source_scale")
+
+    @property
+    def sigmas(self) -> tuple[float, ...]:
+        """Band edges (output px): 0, 1, 2, 4 (source_scale 1), then two octaves per doubling."""
+        levels = 3 + 2 * int(math.log2(self.source_scale))
+        return (0.0,) + tuple(float(2 ** k) for k in range(levels))
+
+    @property
+    def bands(self) -> int:
+        return len(self.sigmas) - 1
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["grid"] = list(self.grid)
+        if self.source_scale == 1:  # configs written before it existed stay byte-identical
+            del d["source_scale"]
         return d
 
 
@@ -84,34 +107,46 @@ def band_tiles(cfg: DetailConfig, band_energy: np.ndarray, tile_q: np.ndarray | 
     """
     rng = np.random.default_rng([seed, 7])
     t = cfg.tile
-    out = np.zeros((N_BANDS, cfg.variants, t, t), np.float32)
-    g = [_gauss_ft(t, s)[:, None] * _gauss_ft(t, s)[None] for s in BAND_SIGMAS]
-    shape = sum(np.sqrt(band_energy[b]) * (g[b] - g[b + 1]) for b in range(N_BANDS))
+    nb = cfg.bands
+    out = np.zeros((nb, cfg.variants, t, t), np.float32)
+    g = [_gauss_ft(t, s)[:, None] * _gauss_ft(t, s)[None] for s in cfg.sigmas]
+    shape = sum(np.sqrt(band_energy[b]) * (g[b] - g[b + 1]) for b in range(nb))
     for v in range(cfg.variants):
         f = np.real(np.fft.ifft2(np.fft.fft2(rng.standard_normal((t, t))) * shape))
         f /= f.std()
         if tile_q is not None:
             f = np.interp(f, tile_q, real_q)
         w = np.fft.fft2(f)
-        for b in range(N_BANDS):
+        for b in range(nb):
             x = np.real(np.fft.ifft2(w * (g[b] - g[b + 1])))
             out[b, v] = x / x.std()
     return out
 
 
-def _band_split(x: np.ndarray) -> list[np.ndarray]:
-    """The 3 DoG bands of an image (H, W, C) (float32), the same filters as the noise tiles."""
+def _band_split(x: np.ndarray, sigmas=BAND_SIGMAS) -> list[np.ndarray]:
+    """The DoG bands of an image (H, W, C) (float32), the same filters as the noise tiles."""
     from scipy import ndimage
 
-    levels = [x] + [ndimage.gaussian_filter(x, sigma=(s, s, 0), mode="nearest") for s in BAND_SIGMAS[1:]]
-    return [levels[b] - levels[b + 1] for b in range(N_BANDS)]
+    levels = [x] + [ndimage.gaussian_filter(x, sigma=(s, s, 0), mode="nearest") for s in sigmas[1:]]
+    return [levels[b] - levels[b + 1] for b in range(len(sigmas) - 1)]
+
+
+def source_input(hr: torch.Tensor, scale: int, source_scale: int = 1) -> torch.Tensor:
+    """(1, 3, H / scale, W / scale) sRGB: what the x8 stage's input holds of a full-size map
+    (1, 3, H, W): its linear-light shrink to the grid, or (source_scale > 1) to a grid that much
+    coarser, brought back to the grid size bilinearly as a decoder of coarser maps does."""
+    low = atlas_downscale(hr, scale * source_scale)
+    if source_scale > 1:
+        low = F.interpolate(low, scale_factor=source_scale, mode="bilinear", align_corners=False)
+    return low
 
 
 class DetailModel:
     """The fitted synthesizer (see the module docstring)."""
 
     source: Path | None = None
-    calibration = 1.0  # the energy gain _calibrate applied (a record)
+    calibration = 1.0  # the energy gain _calibrate applied (a record: the geometric mean of band_gains)
+    band_gains: tuple[float, ...] = ()
 
     def __init__(self, cfg: DetailConfig, tiles: np.ndarray, alpha: np.ndarray, beta: np.ndarray, colour: np.ndarray,
                  quantiles: np.ndarray, mean_hair: float, layout_index: np.ndarray | None = None,
@@ -137,8 +172,9 @@ class DetailModel:
 
     @classmethod
     def from_tensors(cls, cfg: DetailConfig, t: dict, path=None) -> DetailModel:
-        want = {"tiles": (N_BANDS, cfg.variants, cfg.tile, cfg.tile), "alpha": (N_BANDS, *cfg.grid),
-                "beta": (N_BANDS, *cfg.grid), "colour": (N_BANDS, 3), "quantiles": (len(QUANTILES),), "mean_hair": (1,)}
+        nb = cfg.bands
+        want = {"tiles": (nb, cfg.variants, cfg.tile, cfg.tile), "alpha": (nb, *cfg.grid),
+                "beta": (nb, *cfg.grid), "colour": (nb, 3), "quantiles": (len(QUANTILES),), "mean_hair": (1,)}
         for k, shape in want.items():
             if k not in t or tuple(t[k].shape) != shape:
                 got = tuple(t[k].shape) if k in t else None
@@ -157,7 +193,7 @@ class DetailModel:
             if tuple(h.shape[2:]) != self.cfg.grid:
                 h = F.interpolate(h, size=self.cfg.grid, mode="bilinear", align_corners=False)
         energy = (torch.from_numpy(self.alpha) + torch.from_numpy(self.beta) * h).clamp(min=0)
-        return F.interpolate(energy.sqrt().reshape(1, N_BANDS, *self.cfg.grid), size=size, mode="bilinear",
+        return F.interpolate(energy.sqrt().reshape(1, self.cfg.bands, *self.cfg.grid), size=size, mode="bilinear",
                              align_corners=False)[0]
 
     def noise(self, seed: int, index: int, size: tuple[int, int]) -> np.ndarray:
@@ -182,14 +218,15 @@ class DetailModel:
                                 f"{self.cfg.grid[0] * self.cfg.scale} atlases, got {size[1]}x{size[0]}", key="size")
         amp = self.amplitude(hair, size)
         n = torch.from_numpy(self.noise(seed, index, size))
-        d = (amp * n).reshape(N_BANDS, -1)
+        d = (amp * n).reshape(self.cfg.bands, -1)
         detail = (torch.from_numpy(self.colour).t() @ d).reshape(3, *size)  # (3, H, W)
         out = torch.from_numpy(np.ascontiguousarray(image_srgb, np.float32)) + detail.permute(1, 2, 0)
         return out.clamp_(0.0, 1.0).numpy()
 
 
 def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray | None = None, seed: int = 0,
-               scale: int = 8, layout_fraction: float = 0.08, progress: bool = True) -> DetailModel:
+               scale: int = 8, layout_fraction: float = 0.08, source_scale: int = 1,
+               progress: bool = True) -> DetailModel:
     """Fit a :class:`DetailModel` to the first ``maps`` full-size maps of an albedo set.
 
     ``upscaler`` None: the base is bicubic upsampling plus the layout map (the maps' mean of
@@ -198,27 +235,33 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
 
     ``hair_maps``: (N, h', w') hair opacities in [0, 1] of those maps (e.g. skin-parameter fits),
     resampled to the grid; None fits alpha alone (beta 0).
+
+    ``source_scale`` (bicubic base only): the input holds only what the map shrunk that much
+    further holds (:func:`source_input`; DetailConfig.source_scale).
     """
     from tqdm import tqdm
 
     from .threads import single_thread
-    from .upscaler import atlas_downscale, bicubic_up, upscale_tiled
+    from .upscaler import bicubic_up, upscale_tiled
 
     s = scale if upscaler is None else upscaler.cfg.scale
+    if source_scale != 1 and upscaler is not None:
+        raise BadInputError("source_scale needs the bicubic base (no upscaler)", key="source_scale")
     n = min(maps, len(dataset))
     if n < 2:
         raise BadInputError("needs at least 2 full-size maps", path=dataset.path)
     full = dataset.tile_px
-    cfg = DetailConfig(grid=(full // s, 2 * full // s), scale=s)
-    e_sum = np.zeros((N_BANDS, *cfg.grid))
+    cfg = DetailConfig(grid=(full // s, 2 * full // s), scale=s, source_scale=source_scale)
+    nb = cfg.bands
+    e_sum = np.zeros((nb, *cfg.grid))
     eh_sum, h_sum, hh_sum = np.zeros_like(e_sum), np.zeros(cfg.grid), np.zeros(cfg.grid)
-    ch_energy = np.zeros((N_BANDS, 3))
+    ch_energy = np.zeros((nb, 3))
     samples = []
     hair_grids: list = []  # each map's hair opacity on the grid, for the energy calibration
     rng = np.random.default_rng([seed, 11])
     layout, layout_index, layout_values = None, None, None
     if upscaler is None:
-        layout_index, layout_values = _layout_map(dataset, n, s, layout_fraction, progress)
+        layout_index, layout_values = _layout_map(dataset, n, s, layout_fraction, progress, source_scale)
         layout = np.zeros((full * 2 * full, 3), np.float32)
         layout[layout_index] = layout_values
         layout = layout.reshape(full, 2 * full, 3)
@@ -226,12 +269,12 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
         hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
         t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
         with torch.no_grad(), single_thread():
-            low = atlas_downscale(t, s)
+            low = source_input(t, s, source_scale)
             base = bicubic_up(low, s) if upscaler is None else upscale_tiled(upscaler, low, tile=256)
             up = base.clamp(0, 1)[0].permute(1, 2, 0).numpy()
         if layout is not None:
             up = up + layout
-        bands = _band_split(hr - up)
+        bands = _band_split(hr - up, cfg.sigmas)
         e3 = np.stack([(b ** 2).reshape(cfg.grid[0], s, cfg.grid[1], s, 3).mean((1, 3)).transpose(2, 0, 1)
                        for b in bands])  # (B, 3, h, w)
         ch_energy += e3.mean((2, 3))
@@ -262,54 +305,61 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
     colour = np.sqrt(ch_energy / np.maximum(ch_energy.mean(1, keepdims=True), 1e-20))
     tiles = band_tiles(cfg, band_energy, gauss_q, real_q, seed)
     model = DetailModel(cfg, tiles, alpha, beta, colour, real_q, float(mean_h.mean()), layout_index, layout_values)
-    _calibrate(model, dataset, n, s, upscaler, layout, hair_grids)
+    _calibrate(model, dataset, n, s, upscaler, layout, hair_grids, source_scale)
     return model
 
 
-def _calibrate(model: DetailModel, dataset, n: int, s: int, upscaler, layout, hair_grids: list) -> None:
-    """Scale the amplitudes so that, over the n fitted maps, the mean per-map ratio of the output's
-    high-frequency energy (the evaluation's measure, x - G_{s/2}(x)) to the real map's is 1.
+def _calibrate(model: DetailModel, dataset, n: int, s: int, upscaler, layout, hair_grids: list,
+               source_scale: int = 1, maps: int = 8, passes: int = 3) -> None:
+    """Scale each band's amplitudes so that, over the first ``maps`` fitted maps, the output's
+    energy in that band (the same DoG filters) equals the real maps'.
 
-    Per band the energy is right by construction; what the bands' sum misses is the real maps'
-    coherence between bands beyond the noise's (pits span all three). The ratio is linear in
-    the gain: (base + g * synth) / real, so one pass finds it."""
-    from .pixels import high_frequency_energy
-    from .upscaler import atlas_downscale, bicubic_up, upscale_tiled
+    The fit sets each noise band to the real residual's energy in its band, but a DoG band of
+    the sum is not that: the bands overlap (a DoG's peak gain is well under 1, and a band leaks
+    into its neighbours) and are coherent (bands of one field). The output's band energies are
+    close to linear in the gains, so a few multiplicative passes settle them."""
+    from .upscaler import bicubic_up, upscale_tiled
 
-    base_r, syn_r = [], []
-    for j in range(n):
+    sig = model.cfg.sigmas
+    m = min(n, maps)
+    bases, real = [], []
+    for j in range(m):
         hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
         t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
         with torch.no_grad():
-            low = atlas_downscale(t, s)
+            low = source_input(t, s, source_scale)
             base = bicubic_up(low, s) if upscaler is None else upscale_tiled(upscaler, low, tile=256)
             up = base.clamp(0, 1)[0].permute(1, 2, 0).numpy()
         if layout is not None:
             up = np.clip(up + layout, 0, 1)
-        real, e_base = high_frequency_energy(hr, s), high_frequency_energy(up, s)
-        e_syn = high_frequency_energy(model.synthesize(up, 0, 10_000 + j, hair_grids[j]), s)
-        base_r.append(e_base / real)
-        syn_r.append((e_syn - e_base) / real)
-    if sum(syn_r) > 1e-12:
-        gain = max((n - sum(base_r)) / sum(syn_r), 0.0)
-        model.alpha *= gain
-        model.beta *= gain
-        model.calibration = float(gain)
+        bases.append(up)
+        real.append([float(np.square(b).mean()) for b in _band_split(hr, sig)])
+    target = np.mean(real, 0)
+    total = np.ones(model.cfg.bands)
+    for _ in range(passes):
+        got = np.mean([[float(np.square(b).mean()) for b in _band_split(
+            model.synthesize(up, 0, 10_000 + j, hair_grids[j]), sig)] for j, up in enumerate(bases)], 0)
+        gain = np.clip(target / np.maximum(got, 1e-12), 0.1, 10.0)
+        model.alpha *= gain[:, None, None].astype(np.float32)
+        model.beta *= gain[:, None, None].astype(np.float32)
+        total *= gain
+    model.calibration = float(np.exp(np.log(total).mean()))
+    model.band_gains = tuple(round(float(g), 4) for g in total)
 
 
-def _layout_map(dataset, n: int, s: int, fraction: float, progress: bool):
+def _layout_map(dataset, n: int, s: int, fraction: float, progress: bool, source_scale: int = 1):
     """(flat index (K,), sRGB values (K, 3)) of the mean of real - bicubic(shrunk) over n maps,
     at the ``fraction`` of texels where its magnitude is largest."""
     from tqdm import tqdm
 
-    from .upscaler import atlas_downscale, bicubic_up
+    from .upscaler import bicubic_up
 
     acc = None
     for j in tqdm(range(n), desc="layout detail", unit="map", disable=not progress):
         hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
         t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
         with torch.no_grad():
-            bi = bicubic_up(atlas_downscale(t, s), s).clamp(0, 1)[0].permute(1, 2, 0).numpy()
+            bi = bicubic_up(source_input(t, s, source_scale), s).clamp(0, 1)[0].permute(1, 2, 0).numpy()
         acc = hr - bi if acc is None else acc + (hr - bi)
     mean = (acc / n).reshape(-1, 3)
     k = max(1, int(round(fraction * len(mean))))

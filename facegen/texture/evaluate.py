@@ -302,6 +302,31 @@ def upscaled_samples(G, up, template: Template, count: int, seed: int) -> tuple[
     return srgb_to_linear(blended).astype(np.float32), srgb_to_linear(raw).astype(np.float32)
 
 
+def shipped_samples(G, up, template: Template, count: int, seed: int, px: int, keep_full: int = 16):
+    """Every map as ``facegen`` ships it (the x8 stage, seams blended, 8-bit sRGB), one at a time.
+
+    Returns (low, full, raw): all ``count`` maps shrunk to ``px`` tiles as the sets' stacks are
+    (albedoset.stack_item, then decoded as the stacks are), so the atlas measures see the shipped
+    maps and not the generator's own output before the x8 stage; the first ``keep_full`` at full
+    size, linear RGB, and the same before seam blending. Memory stays at ``keep_full`` full maps.
+    """
+    from .albedoset import stack_item
+    from .atlas import blend_seams
+    from .pixels import from_srgb8, to_srgb8
+    from .sample import sample_encoded
+    from .skin import srgb_to_linear
+
+    low, full, raw = [], [], []
+    for i in range(count):
+        enc = sample_encoded(G, 1, seed, start=i, upscaler=up)[0]
+        shipped = from_srgb8(to_srgb8(srgb_to_linear(np.clip(blend_seams(enc, template), 0.0, 1.0))))
+        low.append(from_srgb8(stack_item(shipped, px)))
+        if i < keep_full:
+            full.append(shipped)
+            raw.append(srgb_to_linear(enc).astype(np.float32))
+    return np.stack(low), full, raw
+
+
 # --------------------------------------------------------------------------------------------
 # The report
 

@@ -75,6 +75,23 @@ class GanConfig:
                       config.json), which the synthesis output is bounded to
                       (skinparams.bound_params); None (absent from the JSON, as in models saved
                       before it existed): unbounded, but for the decoder's clamp to [-1, 1]
+    low_rank:         K > 0 (needs mean_base): the map's low frequencies come only from the training
+                      maps' own K principal modes (of their maps blurred by ``low_sigma`` texels),
+                      with coefficients from an affine layer of w; the synthesis network adds only
+                      what is above those frequencies (its output minus its own blur). Free
+                      synthesis at 24 kimg left low-frequency blotches across the atlas that no
+                      training map has (the atlas features' pattern term 60x the floor's); in this
+                      form a blotch is not expressible, and at the first step the generator is
+                      already the training maps' Gaussian low-rank model. What the synthesis adds
+                      is soft-bounded per texel and channel to HP_BOUND times the training maps'
+                      own high-pass standard deviation there (``hp_bound``), so it can add texture
+                      where the maps have it (hairline, brows, lips) and no mid-scale blotches
+                      where they have none.
+    low_sigma:        the blur (texels at ``height``) that splits low from high frequencies
+    fill_outside:     "skin-params": decoded texels off the UV islands get the map's mean island
+                      colour, as the painter's and the kit's maps have them (the generator's own
+                      values there are never trained against anything that matters and showed as
+                      a dark frame; 23 % of a 128 px atlas is off the islands)
     """
 
     height: int = 128
@@ -92,8 +109,16 @@ class GanConfig:
     channels: int = 3
     decode_scale: int = 1
     param_range: ParamRange | None = None
+    low_rank: int = 0
+    low_sigma: float = 2.0
+    fill_outside: bool = False
 
     def __post_init__(self):
+        if self.fill_outside and self.output != "skin-params":
+            raise BadInputError("fill_outside needs output 'skin-params'", key="fill_outside")
+        if self.low_rank < 0 or (self.low_rank and not self.mean_base) or self.low_sigma <= 0:
+            raise BadInputError(f"low_rank must be >= 0 and needs mean_base, low_sigma > 0; got {self.low_rank}, "
+                                f"{self.low_sigma}", key="low_rank")
         if self.param_range is not None and not isinstance(self.param_range, ParamRange):
             object.__setattr__(self, "param_range", ParamRange.from_json(self.param_range))
         if self.param_range is not None and self.output != "skin-params":
@@ -138,9 +163,14 @@ class GanConfig:
         return max(1, min(self.channel_max, self.channel_base // h))
 
     def to_json(self) -> dict:
-        """The JSON of config.json's "gan"; ``param_range`` only when set, so that a config
+        """The JSON of config.json's "gan"; ``param_range`` and ``low_rank`` only when set, so that a config
         without it (and a run's saved architecture, which resuming compares) stays as it was."""
-        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "param_range"}
+        optional = ("param_range", "low_rank", "low_sigma", "fill_outside")
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in optional}
+        if self.low_rank:
+            out["low_rank"], out["low_sigma"] = self.low_rank, self.low_sigma
+        if self.fill_outside:
+            out["fill_outside"] = True
         if self.param_range is not None:
             out["param_range"] = self.param_range.to_json()
         return out
@@ -355,6 +385,12 @@ class Generator(nn.Module):
             # Per-texel bound of the decoded residual (skinparams.residual_bound of the training
             # maps, set by training; RESIDUAL, no bound, until then).
             self.register_buffer("residual_bound", torch.full((cfg.height, cfg.width), 0.1))
+        if cfg.low_rank:
+            # The training maps' low-frequency principal modes, each scaled by its standard deviation
+            # (set when training starts, :func:`low_rank_basis`), so coefficients ~ N(0, 1) span the data.
+            self.register_buffer("basis", torch.zeros(cfg.low_rank, cfg.channels, cfg.height, cfg.width))
+            self.register_buffer("hp_bound", torch.ones(cfg.channels, cfg.height, cfg.width))
+            self.coef = EqLinear(cfg.w_dim, cfg.low_rank)
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
         """Generator output -> sRGB-encoded colour (N, 3, out_height, out_width) in [-1, 1]."""
@@ -364,6 +400,10 @@ class Generator(nn.Module):
 
         h = self.cfg.out_height
         lin = decode(x, self.inside > 0.5, (h, h * self.cfg.aspect), self.residual_bound)
+        if self.cfg.fill_outside:
+            m = F.interpolate(self.inside[None, None], size=lin.shape[2:], mode="nearest") > 0.5
+            mean = (lin * m).sum((2, 3), keepdim=True) / m.sum().clamp(min=1)
+            lin = torch.where(m, lin, mean)
         return linear_to_srgb_torch(lin) * 2 - 1
 
     def noise_shapes(self) -> list[tuple[int, int]]:
@@ -388,7 +428,12 @@ class Generator(nn.Module):
             x, img = b(x, img, ws[:, w_index: w_index + b.num_conv + 1], noises)
             layer += b.num_conv
             w_index += b.num_conv
-        img = img + self.base if self.cfg.mean_base else img
+        if self.cfg.low_rank:
+            coef = self.coef(ws[:, 0])
+            high = self.hp_bound * torch.tanh((img - blur(img, self.cfg.low_sigma)) / self.hp_bound)
+            img = high + self.base + torch.einsum("nk,kchw->nchw", coef, self.basis)
+        elif self.cfg.mean_base:
+            img = img + self.base
         if self.cfg.param_range is not None:  # the training maps' range (elementwise per item: batch-independent)
             img = bound_params(img, self.cfg.param_range, self.inside > 0.5)
         return img
@@ -399,6 +444,43 @@ class Generator(nn.Module):
             raise ValueError(f"expected z of shape (N, {self.cfg.z_dim}), got {tuple(z.shape)}")
         ws = self.mapping(z, psi, update_avg_beta)
         return self.synthesis(ws, noise)
+
+
+def blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur of (N, C, H, W), edges replicated (per item: batch-independent)."""
+    r = max(1, int(math.ceil(3 * sigma)))
+    t = torch.arange(-r, r + 1, dtype=x.dtype)
+    k = torch.exp(-0.5 * (t / sigma) ** 2)
+    k = k / k.sum()
+    c = x.shape[1]
+    x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+    return F.conv2d(F.pad(x, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+
+
+HP_BOUND = 3.0  # high-pass bound of a low-rank generator, in the training maps' standard deviations
+HP_FLOOR = 0.02  # ... and at least this (model units), where the maps have next to none
+
+
+def high_pass_bound(maps: np.ndarray, sigma: float) -> torch.Tensor:
+    """(C, H, W): HP_BOUND x the per-texel standard deviation over ``maps`` (N, C, H, W) of
+    their high-pass part (map minus its blur by sigma), at least HP_FLOOR."""
+    with torch.no_grad():
+        x = torch.from_numpy(np.asarray(maps, np.float32))
+        high = x - blur(x, sigma)
+    return (HP_BOUND * high.double().square().mean(0).sqrt()).clamp(min=HP_FLOOR).float()
+
+
+def low_rank_basis(maps: np.ndarray, k: int, sigma: float) -> torch.Tensor:
+    """(k, C, H, W): the top k principal modes of ``maps`` (N, C, H, W) blurred by sigma, each
+    times its standard deviation over the maps (unit coefficients span the data)."""
+    with torch.no_grad():
+        low = blur(torch.from_numpy(np.asarray(maps, np.float32)), sigma).double()
+    n = low.shape[0]
+    if k > n - 1:
+        raise BadInputError(f"low_rank {k} needs more than {k} training maps, got {n}", key="low_rank")
+    flat = (low - low.mean(0, keepdim=True)).reshape(n, -1)
+    _, s, vt = torch.linalg.svd(flat, full_matrices=False)
+    return (vt[:k] * (s[:k, None] / math.sqrt(n - 1))).reshape(k, *low.shape[1:]).float()
 
 
 # --------------------------------------------------------------------------------------------

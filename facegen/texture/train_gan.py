@@ -31,7 +31,7 @@ from ..io.images import write_image
 from . import runs
 from .ada import AdaController, augment
 from .albedoset import load_albedo_set
-from .gan import Discriminator, GanConfig, Generator, count_params, item_inputs
+from .gan import Discriminator, GanConfig, Generator, count_params, high_pass_bound, item_inputs, low_rank_basis
 
 KIND = "texture-gan"
 
@@ -286,6 +286,12 @@ def train_texture_gan(data, out, arch: GanConfig = GanConfig(), cfg: GanTrainCon
             mean = torch.from_numpy(images.mean(0, keepdims=True)) if params else runs.to_model_range(images).mean(0, keepdim=True)
             for g in (s.G, s.G_ema):
                 g.base.copy_(mean)
+        if arch.low_rank:  # the training maps' own low-frequency modes (restored with the weights on --resume)
+            maps = images if params else runs.to_model_range(images).numpy()
+            basis, bound = low_rank_basis(maps, arch.low_rank, arch.low_sigma), high_pass_bound(maps, arch.low_sigma)
+            for g in (s.G, s.G_ema):
+                g.basis.copy_(basis)
+                g.hp_bound.copy_(bound)
         if params:
             for g in (s.G, s.G_ema):
                 g.inside.copy_(inside)
