@@ -122,3 +122,30 @@ def test_source_scale_draws_the_scales_a_coarser_input_lacks(tmp_path):
     with pytest.raises(BadInputError) as e:
         DetailConfig(source_scale=3)
     assert e.value.key == "detail.source_scale"
+
+
+@pytest.fixture(scope="module")
+def painted_set(template, tmp_path_factory):
+    from facegen.texture.albedoset import write_albedo_set
+
+    folder = tmp_path_factory.mktemp("painted") / "set"
+    write_albedo_set(template, 3, 0, folder, tile_px=256, train_px=32)
+    return load_albedo_set(folder)
+
+
+def test_region_aware_detail_has_each_regions_own_tiles_and_distribution(painted_set, template, tmp_path):
+    model = fit_detail(painted_set, None, maps=3, source_scale=2, template=template, progress=False)
+    cfg = model.cfg
+    assert cfg.regions == ("face", "lips", "eyes", "scalp", "neck")
+    assert model.tiles.shape == (5, cfg.bands, cfg.variants, cfg.tile, cfg.tile)
+    assert np.allclose(model.region_weights.sum(0), 1.0, atol=1e-5)
+    # each region's tiles follow its own detail's distribution: the lips' furrows and the face's
+    # pits are dark-skewed, so the lookups differ region by region
+    assert model.quantiles.shape == (5, 65) and not np.allclose(model.quantiles[0], model.quantiles[3])
+    # stored and loaded whole; an item depends only on (seed, index)
+    save_bicubic_detail(model, tmp_path / "reg")
+    model = load_upscaler(tmp_path / "reg").detail  # (tiles stored in half precision)
+    base = np.full((256, 512, 3), 0.5, np.float32)
+    a = model.synthesize(base, 3, 1)
+    again = load_upscaler(tmp_path / "reg").detail.synthesize(base, 3, 1)
+    assert np.array_equal(a, again) and not np.array_equal(a, model.synthesize(base, 3, 2))

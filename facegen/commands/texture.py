@@ -405,11 +405,14 @@ def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr
 @click.option("--source-scale", type=click.Choice(["1", "2", "4"]), default="1", show_default=True,
               help="Bicubic base only: the input holds what the map shrunk this much further holds (2 for a "
                    "skin-parameter generator decoding at twice its size), and the detail covers those scales too.")
+@click.option("--regions", is_flag=True,
+              help="Region-aware noise: face, lips, eyes, scalp and neck each get tiles shaped to their own "
+                   "detail's spectrum and distribution (docs/textures.md).")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing folder at --out.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
-def train_detail_cmd(data, upscaler_name, out, maps, hair_px, source_scale, seed, overwrite, src):
+def train_detail_cmd(data, upscaler_name, out, maps, hair_px, source_scale, regions, seed, overwrite, src):
     """Fit the x8 stage's detail synthesizer (texture/detail.py) to an albedo set's full-size maps.
 
     
@@ -432,16 +435,21 @@ def train_detail_cmd(data, upscaler_name, out, maps, hair_px, source_scale, seed
     dataset = load_albedo_set(data)
     up = load_upscaler(upscaler_name) if upscaler_name else None
     hair = None
-    if hair_px:
+    template = None
+    if hair_px or regions:
         from ..template import load_template
+
+        template = load_template(src)
+    if hair_px:
         from ..texture.skinparams import skin_param_stack
 
-        stack = skin_param_stack(dataset, hair_px, load_template(src))
+        stack = skin_param_stack(dataset, hair_px, template)
         hair = (np.clip(np.asarray(stack[:maps, 2]), -1, 1) + 1) * 0.5
-    model = fit_detail(dataset, up, maps=maps, hair_maps=hair, seed=seed, source_scale=int(source_scale))
+    model = fit_detail(dataset, up, maps=maps, hair_maps=hair, seed=seed, source_scale=int(source_scale),
+                       template=template if regions else None)
     extra = {"data": str(data), "maps": min(maps, len(dataset)), "hair_px": hair_px, "seed": seed,
              "energy_calibration": round(model.calibration, 4), "band_gains": list(model.band_gains),
-             "source_scale": int(source_scale),
+             "source_scale": int(source_scale), "regions": bool(regions),
              "seconds": round(time.time() - t0, 1),
              "dataset": {k: dataset.meta.get(k) for k in ("source", "count", "tile_px")}}
     if up is None:

@@ -66,9 +66,11 @@ class DetailConfig:
     tile: int = 256
     variants: int = 4
     source_scale: int = 1
+    regions: tuple[str, ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "grid", tuple(int(v) for v in self.grid))
+        object.__setattr__(self, "regions", tuple(str(r) for r in self.regions))
         if self.scale < 1 or self.tile < 16 or self.variants < 1 or min(self.grid) < 1:
             raise BadInputError("expected scale >= 1, tile >= 16, variants >= 1", key="detail")
         ss = self.source_scale
@@ -90,6 +92,10 @@ class DetailConfig:
         d["grid"] = list(self.grid)
         if self.source_scale == 1:  # configs written before it existed stay byte-identical
             del d["source_scale"]
+        if self.regions:
+            d["regions"] = list(self.regions)
+        else:
+            del d["regions"]
         return d
 
 
@@ -99,7 +105,7 @@ def _gauss_ft(n: int, sigma: float) -> np.ndarray:
 
 
 def band_tiles(cfg: DetailConfig, band_energy: np.ndarray, tile_q: np.ndarray | None, real_q: np.ndarray | None,
-               seed: int = 0) -> np.ndarray:
+               seed: int = 0, spectrum: np.ndarray | None = None) -> np.ndarray:
     """(bands, variants, tile, tile) float32 periodic noise tiles, each band unit variance.
 
     White noise shaped by the bands' mean energies ``band_energy`` (B,), mapped through the
@@ -110,7 +116,10 @@ def band_tiles(cfg: DetailConfig, band_energy: np.ndarray, tile_q: np.ndarray | 
     nb = cfg.bands
     out = np.zeros((nb, cfg.variants, t, t), np.float32)
     g = [_gauss_ft(t, s)[:, None] * _gauss_ft(t, s)[None] for s in cfg.sigmas]
-    shape = sum(np.sqrt(band_energy[b]) * (g[b] - g[b + 1]) for b in range(nb))
+    # spectrum (T, T): the real detail's own mean power spectrum (its roll-off inside each band,
+    # its orientation); else one level per band
+    shape = np.sqrt(spectrum) if spectrum is not None else sum(np.sqrt(band_energy[b]) * (g[b] - g[b + 1])
+                                                               for b in range(nb))
     for v in range(cfg.variants):
         f = np.real(np.fft.ifft2(np.fft.fft2(rng.standard_normal((t, t))) * shape))
         f /= f.std()
@@ -150,13 +159,16 @@ class DetailModel:
 
     def __init__(self, cfg: DetailConfig, tiles: np.ndarray, alpha: np.ndarray, beta: np.ndarray, colour: np.ndarray,
                  quantiles: np.ndarray, mean_hair: float, layout_index: np.ndarray | None = None,
-                 layout_values: np.ndarray | None = None):
+                 layout_values: np.ndarray | None = None, region_weights: np.ndarray | None = None):
         self.cfg = cfg
-        self.tiles = np.asarray(tiles, np.float32)            # (B, V, T, T)
+        self.tiles = np.asarray(tiles, np.float32)            # (B, V, T, T); with regions (R, B, V, T, T)
         self.alpha = np.asarray(alpha, np.float32)            # (B, h, w) channel-mean energy at hair 0
         self.beta = np.asarray(beta, np.float32)              # (B, h, w) energy per unit hair
         self.colour = np.asarray(colour, np.float32)          # (B, 3) per-channel RMS / channel-mean RMS
-        self.quantiles = np.asarray(quantiles, np.float32)    # (Q,) the normalized real detail (a record)
+        self.quantiles = np.asarray(quantiles, np.float32)    # (Q,) the normalized real detail (a record); (R, Q)
+        # with regions: (R, h, w) each grid texel's share of each region's tiles (summing to 1)
+        self.region_weights = None if region_weights is None else np.asarray(region_weights, np.float32)
+        self._texels: dict = {}
         self.mean_hair = float(mean_hair)
         # bicubic base only: the training maps' mean detail at the texels where it is largest
         self.layout_index = None if layout_index is None else np.asarray(layout_index, np.int64)
@@ -166,15 +178,18 @@ class DetailModel:
         return {"tiles": torch.from_numpy(self.tiles).half(), "alpha": torch.from_numpy(self.alpha),
                 "beta": torch.from_numpy(self.beta), "colour": torch.from_numpy(self.colour), "quantiles": torch.from_numpy(self.quantiles),
                 "mean_hair": torch.tensor([self.mean_hair], dtype=torch.float32),
+                **({} if self.region_weights is None else {"region_weights": torch.from_numpy(self.region_weights)}),
                 **({} if self.layout_index is None else {
                     "layout_index": torch.from_numpy(self.layout_index.astype(np.int32)),
                     "layout_values": torch.from_numpy(self.layout_values).half()})}
 
     @classmethod
     def from_tensors(cls, cfg: DetailConfig, t: dict, path=None) -> DetailModel:
-        nb = cfg.bands
+        nb, r = cfg.bands, len(cfg.regions)
         want = {"tiles": (nb, cfg.variants, cfg.tile, cfg.tile), "alpha": (nb, *cfg.grid),
                 "beta": (nb, *cfg.grid), "colour": (nb, 3), "quantiles": (len(QUANTILES),), "mean_hair": (1,)}
+        if r:
+            want.update(tiles=(r, *want["tiles"]), quantiles=(r, len(QUANTILES)), region_weights=(r, *cfg.grid))
         for k, shape in want.items():
             if k not in t or tuple(t[k].shape) != shape:
                 got = tuple(t[k].shape) if k in t else None
@@ -182,7 +197,7 @@ class DetailModel:
         layout = (t["layout_index"].numpy(), t["layout_values"].float().numpy()) if "layout_index" in t else (None, None)
         return cls(cfg, t["tiles"].float().numpy(), t["alpha"].numpy(), t["beta"].numpy(), t["colour"].numpy(),
                    t["quantiles"].numpy(),
-                   float(t["mean_hair"][0]), *layout)
+                   float(t["mean_hair"][0]), *layout, region_weights=t["region_weights"].numpy() if r else None)
 
     def amplitude(self, hair: np.ndarray | None, size: tuple[int, int]) -> torch.Tensor:
         """(B, H, W) float32 amplitudes at the output size for a hair map (h, w) (or None: the mean)."""
@@ -208,7 +223,24 @@ class DetailModel:
         cols = (np.arange(size[1]) + dx) % t
         if flip:
             cols = (t - 1) - cols
-        return self.tiles[:, v][:, rows[:, None], cols[None, :]]
+        if self.region_weights is None:
+            return self.tiles[:, v][:, rows[:, None], cols[None, :]]
+        # each region's own tiles where it has a share, weighted by sqrt(share): the regions'
+        # fields are independent, so the sum keeps unit variance where regions blend
+        out = np.zeros((self.cfg.bands, size[0] * size[1]), np.float32)
+        for r, (flat, w) in enumerate(self._region_texels(size)):
+            out[:, flat] += w * self.tiles[r, :, v][:, rows[flat // size[1]], cols[flat % size[1]]]
+        return out.reshape(self.cfg.bands, *size)
+
+    def _region_texels(self, size: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per region: the output texels (flat) where it has a share, and sqrt of the share there."""
+        if size not in self._texels:
+            assert self.region_weights is not None
+            up = F.interpolate(torch.from_numpy(self.region_weights)[None], size=size, mode="bilinear",
+                               align_corners=False)[0].clamp(min=0).reshape(len(self.region_weights), -1).numpy()
+            up /= np.maximum(up.sum(0, keepdims=True), 1e-12)
+            self._texels[size] = [(flat, np.sqrt(row[flat])) for row in up for flat in [np.flatnonzero(row > 1e-3)]]
+        return self._texels[size]
 
     def synthesize(self, image_srgb: np.ndarray, seed: int, index: int, hair: np.ndarray | None = None) -> np.ndarray:
         """Add item (seed, index)'s detail to an upscaled sRGB-encoded atlas (H, W, 3) in [0, 1]."""
@@ -225,7 +257,7 @@ class DetailModel:
 
 
 def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray | None = None, seed: int = 0,
-               scale: int = 8, layout_fraction: float = 0.08, source_scale: int = 1,
+               scale: int = 8, layout_fraction: float = 0.08, source_scale: int = 1, template=None,
                progress: bool = True) -> DetailModel:
     """Fit a :class:`DetailModel` to the first ``maps`` full-size maps of an albedo set.
 
@@ -238,6 +270,12 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
 
     ``source_scale`` (bicubic base only): the input holds only what the map shrunk that much
     further holds (:func:`source_input`; DetailConfig.source_scale).
+
+    ``template``: region-aware noise. Each of the layout's regions (face, lips, eyes, scalp,
+    neck: evaluate.full_region_masks) gets its own tiles, shaped to the power spectrum of that
+    region's real detail (64 px windows: its roll-off and its orientation, the lips' vertical
+    furrows) and mapped onto that region's distribution of detail (the skew of pits and furrows);
+    texels in no region count as face, and regions blend over a grid texel or two.
     """
     from tqdm import tqdm
 
@@ -251,7 +289,20 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
     if n < 2:
         raise BadInputError("needs at least 2 full-size maps", path=dataset.path)
     full = dataset.tile_px
-    cfg = DetailConfig(grid=(full // s, 2 * full // s), scale=s, source_scale=source_scale)
+    regions: tuple[str, ...] = ()
+    if template is not None:
+        from .evaluate import FULL_REGIONS, full_region_masks
+
+        regions = FULL_REGIONS
+        full_masks = full_region_masks(template, full)
+    cfg = DetailConfig(grid=(full // s, 2 * full // s), scale=s, source_scale=source_scale, regions=regions,
+                       variants=2 if regions else 4)
+    region_grid = None
+    if regions:
+        region_grid = _region_grid(full_masks, regions, cfg.grid, s)
+        pixel_region = np.argmax(region_grid.repeat(s, 1).repeat(s, 2), 0).ravel()
+        spectra = np.zeros((len(regions), SPECTRUM_PX, SPECTRUM_PX))
+        region_samples: list[list] = [[] for _ in regions]
     nb = cfg.bands
     e_sum = np.zeros((nb, *cfg.grid))
     eh_sum, h_sum, hh_sum = np.zeros_like(e_sum), np.zeros(cfg.grid), np.zeros(cfg.grid)
@@ -290,9 +341,16 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
         hh_sum += h * h
         # the normalized broadband luminance detail at a sample of texels, for the quantile lookup
         pick = rng.integers(0, hr.shape[0] * hr.shape[1], 20000)
-        lum = sum(bands).mean(2).ravel()[pick]
+        detail_lum = sum(bands).mean(2)
+        lum = detail_lum.ravel()[pick]
         amp = np.sqrt(np.maximum(e.sum(0), 1e-12)).repeat(s, 0).repeat(s, 1).ravel()[pick]
         samples.append(lum / amp)
+        if regions:
+            norm = detail_lum / np.sqrt(np.maximum(e.sum(0), 1e-12)).repeat(s, 0).repeat(s, 1)
+            for r in range(len(regions)):
+                spectra[r] += _window_spectrum(norm, full_masks[regions[r]], rng)
+                own = pick[pixel_region[pick] == r]
+                region_samples[r].append(norm.ravel()[own])
     mean_e, mean_h = e_sum / n, h_sum / n
     var_h = hh_sum / n - mean_h ** 2
     cov = eh_sum / n - mean_e * mean_h
@@ -303,10 +361,71 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
     gauss_q = np.quantile(np.random.default_rng([seed, 12]).standard_normal(200000), QUANTILES)
     band_energy = mean_e.mean((1, 2))
     colour = np.sqrt(ch_energy / np.maximum(ch_energy.mean(1, keepdims=True), 1e-20))
-    tiles = band_tiles(cfg, band_energy, gauss_q, real_q, seed)
-    model = DetailModel(cfg, tiles, alpha, beta, colour, real_q, float(mean_h.mean()), layout_index, layout_values)
+    if regions:
+        qs, tiles_r = [], []
+        for r in range(len(regions)):
+            zr = np.concatenate(region_samples[r])
+            zr = zr if len(zr) >= 100 else z  # a region too small to sample: the broadband lookup
+            q = np.quantile(zr / np.sqrt((zr ** 2).mean()), QUANTILES)
+            qs.append(q)
+            tiles_r.append(band_tiles(cfg, band_energy, gauss_q, q, seed + 1000 * r,
+                                      spectrum=_tile_spectrum(spectra[r], cfg.tile)))
+        tiles, real_q = np.stack(tiles_r), np.stack(qs)
+    else:
+        tiles = band_tiles(cfg, band_energy, gauss_q, real_q, seed)
+    model = DetailModel(cfg, tiles, alpha, beta, colour, real_q, float(mean_h.mean()), layout_index, layout_values,
+                        region_weights=region_grid)
     _calibrate(model, dataset, n, s, upscaler, layout, hair_grids, source_scale)
     return model
+
+
+SPECTRUM_PX = 64  # windows for the regions' detail spectra (the evaluation's patch size)
+
+
+def _region_grid(masks: dict, regions: tuple[str, ...], grid: tuple[int, int], s: int) -> np.ndarray:
+    """(R, h, w) each grid texel's share of each region: the masks' cover of the texel, blurred
+    by one grid texel; what no region covers goes to the first (face); shares sum to 1."""
+    from scipy import ndimage
+
+    cover = np.stack([masks[r].reshape(grid[0], s, grid[1], s).mean((1, 3)) for r in regions])
+    cover = ndimage.gaussian_filter(cover, sigma=(0, 1.0, 1.0), mode="nearest")
+    cover[0] += np.clip(1.0 - cover.sum(0), 0.0, None)
+    return (cover / cover.sum(0, keepdims=True)).astype(np.float32)
+
+
+def _window_spectrum(x: np.ndarray, mask: np.ndarray, rng, windows: int = 24) -> np.ndarray:
+    """Mean power spectrum (P, P) of Hann-windowed P x P windows of x (H, W) lying at least
+    70 % in ``mask``, at most ``windows`` of them (zeros if there are none)."""
+    p = SPECTRUM_PX
+    c = np.pad(np.cumsum(np.cumsum(mask, 0), 1), ((1, 0), (1, 0)))
+    rows, cols = np.arange(0, x.shape[0] - p + 1, p // 2), np.arange(0, x.shape[1] - p + 1, p // 2)
+    r, q = (a.ravel() for a in np.meshgrid(rows, cols, indexing="ij"))
+    share = (c[r + p, q + p] - c[r, q + p] - c[r + p, q] + c[r, q]) / p ** 2
+    ok = np.flatnonzero(share >= 0.7)
+    if len(ok) == 0:
+        return np.zeros((p, p))
+    ok = rng.choice(ok, min(windows, len(ok)), replace=False)
+    win = np.hanning(p)[:, None] * np.hanning(p)[None]
+    out = np.zeros((p, p))
+    for k in ok:
+        w = x[r[k]: r[k] + p, q[k]: q[k] + p]
+        out += np.abs(np.fft.fft2((w - w.mean()) * win)) ** 2
+    return out / len(ok)
+
+
+def _tile_spectrum(spec: np.ndarray, tile: int) -> np.ndarray:
+    """A (P, P) power spectrum resampled onto a tile's (T, T) frequency grid (bilinear in the
+    centred spectrum); a flat one where the region had no windows."""
+    if not spec.any():
+        return np.ones((tile, tile))
+    p = spec.shape[0]
+    centred = torch.from_numpy(np.fft.fftshift(spec))[None, None].float()
+    # frequency k/T of the tile sits at position k * P / T in the window's centred grid
+    f = (np.fft.fftshift(np.fft.fftfreq(tile)) * p + p // 2).astype(np.float32)
+    gy, gx = np.meshgrid(f, f, indexing="ij")
+    grid = torch.from_numpy(np.stack([gx / (p - 1) * 2 - 1, gy / (p - 1) * 2 - 1], -1))[None]
+    out = F.grid_sample(centred, grid, mode="bilinear", padding_mode="border", align_corners=True)[0, 0].numpy()
+    return np.fft.ifftshift(np.maximum(out, 1e-12)).astype(np.float64)
 
 
 def _calibrate(model: DetailModel, dataset, n: int, s: int, upscaler, layout, hair_grids: list,
