@@ -17,6 +17,8 @@ per-layer evaluation, so the maps are the bytes the albedo sets were painted wit
 (tests/test_procedural_speed_equivalence.py pins them). A field is evaluated at the texels a
 layer needs, a layer's mask only where it can be non-zero; a texel's value never depends on
 which other texels are evaluated with it (the noise's rotation is a BLAS product per point).
+Full-size fields are combined in place, in the item's own arrays: a fresh (N,) array per
+operation costs about as much as the operation.
 
 See docs/textures.md for the layout and the parameter distributions.
 """
@@ -121,20 +123,19 @@ class _Plan:
     eye_h: np.ndarray  # log-hemoglobin increment under the lower lid
     cheek_sel: np.ndarray
     cheek_h: np.ndarray  # exp(-(cheek_d / 22)^2 / 2): flush profile
-    cheek_pores: np.ndarray
     nose_sel: np.ndarray
     nose: np.ndarray
-    nose_pores: np.ndarray
     ear_sel: np.ndarray
     ear_h: np.ndarray
     lip_sel: np.ndarray
     lip: np.ndarray  # the lip mask at lip_sel
-    lip_pores: np.ndarray
     lip_shade: np.ndarray
     lip_furrow: np.ndarray
     lip_points: np.ndarray
     pores: bool  # whether the pore octave is resolved anywhere
     pore_weight: np.ndarray  # (N,)
+    pore_region: np.ndarray  # nose_sel | cheek_sel | lip_sel
+    pore_factors: tuple[np.ndarray, ...]  # at pore_region: nose, cheek, lip factors (1 off each), weight
     fine_sel: np.ndarray
     fine_amp: np.ndarray
     fine_points: np.ndarray
@@ -151,18 +152,20 @@ class _Plan:
     hair_y: np.ndarray  # their heights y in that order
     hair_segments: np.ndarray  # (len(_HAIR_KNOTS),) where each segment starts in hair_order
     ear_fade: np.ndarray  # (N,) 1 - smoothstep(0.1, 0.5, ears)
-    patch_sel: np.ndarray  # brow_sel | beard_sel: where the patches field is needed whatever the item
-    patch_link: tuple[np.ndarray, np.ndarray] | None  # the coarse link at patch_sel
+    brow_link: tuple[np.ndarray, np.ndarray] | None  # the coarse link at brow_sel (the patches field)
     beard_sel: np.ndarray
     beard_top: np.ndarray  # float64 cheek line - y
     beard_bottom: np.ndarray  # float64 y - jaw line
     beard_theta: np.ndarray
     beard_cut: np.ndarray
+    beard_link: tuple[np.ndarray, np.ndarray] | None  # the coarse link at beard_sel
     strand_w: np.ndarray  # (N,) detail weight of the strands octave
     brow_strands: tuple[np.ndarray, np.ndarray, np.ndarray]  # see _strand_texels
     beard_strands: tuple[np.ndarray, np.ndarray, np.ndarray]
     inside_f: np.ndarray  # (N,) float32 1 inside an island, 0 in the gutter
     n_inside: int
+    runs: tuple[tuple[int, int, int], ...]  # runs of consecutive mapped texels: atlas start, stop, first texel
+    longest_gap: int  # the most unmapped texels between two runs (or before the first, after the last)
 
 
 @functools.lru_cache(maxsize=3)
@@ -171,7 +174,6 @@ def _painter_plan(template: Template, tile_px: int, gutter: int) -> _Plan:
     surf = texel_surface(template, tile_px, gutter)
     g = region_geometry(template)
     tm = surf.tm
-    n = len(tm.index)
     ch = surf.channel
     pos, texel_mm = surf.points, tm.texel_mm
     f32 = np.float32
@@ -205,12 +207,11 @@ def _painter_plan(template: Template, tile_px: int, gutter: int) -> _Plan:
     segment = np.clip(np.searchsorted(_HAIR_KNOTS, surf.theta[off_ears], side="right") - 1, 0, len(_HAIR_KNOTS) - 2)
     hair_order = off_ears[np.lexsort((pos[1][off_ears], segment))].astype(np.int32)
     hair_segments = np.searchsorted(np.sort(segment), np.arange(len(_HAIR_KNOTS)))
-    patch_mark = np.zeros(n, dtype=bool)
-    patch_mark[brow_sel] = True
-    patch_mark[beard_sel[live]] = True
-    patch_sel = np.flatnonzero(patch_mark)
 
+    cheek_pores = 1.0 + 0.5 * np.exp(-0.5 * (cheek_d / 18.0) ** 2)  # the pores' regional factors
+    pore_region = np.union1d(np.union1d(nose_sel, cheek_sel), lip_sel)
     inside_f = tm.inside.astype(np.float32)
+    runs = _mapped_runs(tm.index)
     plan = _Plan(
         surf=surf,
         face=f32(0.08) * ch("face"),
@@ -219,20 +220,20 @@ def _painter_plan(template: Template, tile_px: int, gutter: int) -> _Plan:
         eye_h=np.log1p(0.5 * np.exp(-((eye_d / 5.0) ** 2)) * smoothstep(-1.0, 1.0, eye_dy)),
         cheek_sel=cheek_sel,
         cheek_h=np.exp(-0.5 * (cheek_d / 22.0) ** 2),
-        cheek_pores=1.0 + 0.5 * np.exp(-0.5 * (cheek_d / 18.0) ** 2),
         nose_sel=nose_sel,
         nose=nose,
-        nose_pores=1.0 + 0.8 * nose,
         ear_sel=ear_sel,
         ear_h=np.log1p(0.6 * smoothstep(0.1, 0.6, ch("ears")[ear_sel])),
         lip_sel=lip_sel,
         lip=lip,
-        lip_pores=1.0 - lip,
         lip_shade=0.2 * np.exp(-((ch("lip_inner_d")[lip_sel] / 3.0) ** 2)),
         lip_furrow=0.1 * detail_weight(0.5, texel_mm[lip_sel]),
         lip_points=pos[:, lip_sel],
         pores=len(sel) > 0,
         pore_weight=weight,
+        pore_region=pore_region,
+        pore_factors=(_on_region(pore_region, nose_sel, 1.0 + 0.8 * nose), _on_region(pore_region, cheek_sel, cheek_pores),
+                      _on_region(pore_region, lip_sel, 1.0 - lip), weight[pore_region]),
         fine_sel=sel[fine],
         fine_amp=0.3 * fine_w[fine],
         fine_points=pos[:, sel[fine]],
@@ -249,18 +250,20 @@ def _painter_plan(template: Template, tile_px: int, gutter: int) -> _Plan:
         hair_y=pos[1][hair_order],
         hair_segments=hair_segments,
         ear_fade=1.0 - smoothstep(0.1, 0.5, ch("ears")),
-        patch_sel=patch_sel,
-        patch_link=surf.link_at(patch_sel) if surf.link is not None else None,
+        brow_link=surf.link_at(brow_sel) if surf.link is not None else None,
         beard_sel=beard_sel[live],
         beard_top=top[live],
         beard_bottom=bottom[live],
         beard_theta=theta_fade[live],
         beard_cut=cut[live],
+        beard_link=surf.link_at(beard_sel[live]) if surf.link is not None else None,
         strand_w=strand_w,
         brow_strands=_strand_texels(pos, strand_w, brow_sel),
         beard_strands=_strand_texels(pos, strand_w, beard_sel[live]),
         inside_f=inside_f,
         n_inside=int(tm.inside.sum()),
+        runs=runs,
+        longest_gap=_longest_gap(runs, tm.shape[0] * tm.shape[1]),
     )
     for name, value in vars(plan).items():
         for a in value if isinstance(value, tuple) else (value,):
@@ -269,10 +272,38 @@ def _painter_plan(template: Template, tile_px: int, gutter: int) -> _Plan:
     return plan
 
 
+def _on_region(region: np.ndarray, sel: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` at the texels ``sel`` (a subset of ``region``, both sorted) placed on ``region``,
+    float32 1 at its other texels."""
+    out = np.ones(len(region), dtype=np.float32)
+    out[np.searchsorted(region, sel)] = values
+    return out
+
+
+def _mapped_runs(index: np.ndarray) -> tuple[tuple[int, int, int], ...]:
+    """The runs of consecutive flat indices in ``index`` (sorted, distinct): (first index, last
+    index + 1, position of the first in ``index``) each."""
+    if len(index) == 0:
+        return ()
+    if np.any(np.diff(index) <= 0):
+        raise ValueError("texel map index must be sorted and distinct")
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(index) != 1) + 1])
+    stops = np.append(starts[1:], len(index))
+    return tuple(zip(index[starts].tolist(), (index[stops - 1] + 1).tolist(), starts.tolist()))
+
+
+def _longest_gap(runs: tuple[tuple[int, int, int], ...], size: int) -> int:
+    """The most unmapped texels of an atlas of ``size`` texels before, between or after ``runs``."""
+    ends = [0] + [b for _, b, _ in runs]
+    starts = [a for a, _, _ in runs] + [size]
+    return max(a - b for a, b in zip(starts, ends))
+
+
 def _strand_texels(pos: np.ndarray, strand_w: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where in ``sel`` the strands octave is resolved (positions), those texels' points and weights."""
-    at = np.flatnonzero(strand_w[sel] > 0)
-    return at, pos[:, sel[at]], strand_w[sel[at]]
+    weight = strand_w.take(sel)
+    at = np.flatnonzero(weight > 0)
+    return at, np.take(pos, sel.take(at), axis=1), weight.take(at)  # take: faster than fancy indexing
 
 
 def _strands(noise: SurfaceNoise, n: int, texels: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
@@ -281,7 +312,9 @@ def _strands(noise: SurfaceNoise, n: int, texels: tuple[np.ndarray, np.ndarray, 
     at, points, weight = texels
     out = np.zeros(n, dtype=np.float32)
     if len(at):
-        out[at] = noise("strands", points, 0.45) * weight
+        field = noise("strands", points, 0.45)
+        field *= weight
+        out[at] = field
     return out
 
 
@@ -354,12 +387,23 @@ def _mix(rgb: np.ndarray, sel: np.ndarray, alpha: np.ndarray, colour) -> None:
     clipped to [0, 1]."""
     if len(sel) == 0:
         return
-    a = np.clip(alpha, 0.0, 1.0).astype(np.float32)
+    a = np.clip(alpha, 0.0, 1.0).astype(np.float32, copy=False)
     col = np.broadcast_to(np.asarray(colour, dtype=np.float32), (3,))
     for c in range(3):
         x = rgb[c].take(sel)
-        x += (col[c] - x) * a
-        rgb[c, sel] = x
+        step = np.subtract(col[c], x)
+        step *= a
+        x += step
+        rgb[c][sel] = x
+
+
+def _texture(base: float, a: float, strands: np.ndarray, b: float, patches: np.ndarray) -> np.ndarray:
+    """clip(base + a x strands + b x patches, 0, 1), float32, in place in ``strands`` and ``patches``."""
+    strands *= a
+    strands += base
+    patches *= b
+    strands += patches
+    return np.clip(strands, 0, 1, out=strands)
 
 
 _FIELDS = (("blotch_m", 28.0, 3), ("blotch_h", 22.0, 3), ("mottle", 5.0, 2), ("patches", 7.0, 2), ("hairline", 9.0, 2))
@@ -384,14 +428,21 @@ def _skin_and_hair(plan: _Plan, g: RegionGeometry, p: AlbedoParams, noise: Surfa
     coarse = {name: noise.fbm(name, base.points, spacing, octaves) for name, spacing, octaves in names}
     clock("coarse_noise")
     blotch_m, blotch_h, mottle = surf.upsample_planes(np.stack([coarse["blotch_m"], coarse["blotch_h"], coarse["mottle"]]))
+    # The patches field where it is used: the brows, the beard (if any); the scalp's below.
     patches = np.empty(n, dtype=np.float32)
-    patches[plan.patch_sel] = surf.upsample_planes(coarse["patches"][None], plan.patch_sel, plan.patch_link)[0]
+    patches[plan.brow_sel] = surf.upsample_planes(coarse["patches"][None], plan.brow_sel, plan.brow_link)[0]
+    if p.beard:
+        patches[plan.beard_sel] = surf.upsample_planes(coarse["patches"][None], plan.beard_sel, plan.beard_link)[0]
 
-    # Chromophores per texel (natural logs of the volume fractions).
-    log_m = f32(np.log(p.melanin)) + f32(p.blotch_melanin) * blotch_m
-    log_m += f32(0.05) * mottle
+    # Chromophores per texel (natural logs of the volume fractions): log_m = log(melanin) +
+    # blotch_melanin x blotch_m + 0.05 x mottle + face, in the fields' own arrays.
+    log_m = np.multiply(blotch_m, f32(p.blotch_melanin), out=blotch_m)
+    log_m += f32(np.log(p.melanin))
+    mottle *= f32(0.05)
+    log_m += mottle
     log_m += plan.face
-    log_h = f32(np.log(p.hemoglobin)) + f32(p.blotch_hemoglobin) * blotch_h
+    log_h = np.multiply(blotch_h, f32(p.blotch_hemoglobin), out=blotch_h)
+    log_h += f32(np.log(p.hemoglobin))
 
     log_m[plan.eye_sel] += np.log1p(p.periorbital * plan.eye_m)
     log_h[plan.eye_sel] += plan.eye_h
@@ -427,12 +478,16 @@ def _skin_and_hair(plan: _Plan, g: RegionGeometry, p: AlbedoParams, noise: Surfa
     # Evaluated at every texel: where the octave is not resolved its weight, and so the amount, is
     # 0, and the factor exactly 1.
     if p.pores > 0 and plan.pores:
-        amount = np.full(n, p.pores, dtype=np.float32)
-        amount[plan.nose_sel] *= plan.nose_pores
-        amount[plan.cheek_sel] *= plan.cheek_pores
-        amount[lip_sel] *= plan.lip_pores
-        amount *= plan.pore_weight
-        pits = smoothstep(0.15, 0.6, noise("pores", pos, 0.55))
+        # amount = pores x nose x cheek x lip factors x weight, in that order: outside those
+        # regions pores x weight; on their union (pore_region) the product, each factor 1 (an
+        # exact no-op) off its own region.
+        amount = np.multiply(plan.pore_weight, f32(p.pores))
+        regional = np.multiply(plan.pore_factors[0], f32(p.pores))
+        for factor in plan.pore_factors[1:]:
+            regional *= factor
+        amount[plan.pore_region] = regional
+        pits = noise("pores", pos, 0.55)
+        smoothstep(0.15, 0.6, pits, out=pits)
         fine = plan.fine_sel
         if len(fine):  # the finer octave only where it is resolved
             pits[fine] += plan.fine_amp * noise("pores_fine", plan.fine_points, 0.3)
@@ -456,11 +511,16 @@ def _skin_and_hair(plan: _Plan, g: RegionGeometry, p: AlbedoParams, noise: Surfa
         mark = np.zeros(n, dtype=bool)
         mark[_hair_candidates(plan, heights)] = True
         cand = np.flatnonzero(mark)
-        hairline, patches[cand] = surf.upsample_planes(np.stack([coarse["hairline"], coarse["patches"]]), cand)
-        rise = pos[1][cand] - _hair_line(surf.theta[cand], heights) + 4.0 * hairline
-        scalp = rise > -2.5
-        hair_sel = cand[scalp]
-        hair = smoothstep(-2.5, 2.5, rise[scalp]) * plan.ear_fade[hair_sel]
+        hairline, cand_patches = surf.upsample_planes(np.stack([coarse["hairline"], coarse["patches"]]), cand)
+        rise = pos[1].take(cand)  # y - hairline height + 4 x hairline field, in place
+        rise -= _hair_line(surf.theta.take(cand), heights)
+        hairline *= 4.0
+        rise += hairline
+        scalp = np.flatnonzero(rise > -2.5)
+        hair_sel = cand.take(scalp)
+        hair = rise.take(scalp)
+        smoothstep(-2.5, 2.5, hair, out=hair)
+        hair *= plan.ear_fade.take(hair_sel)
     clock("scalp")
     beard_sel = _EMPTY
     if p.beard:
@@ -479,11 +539,11 @@ def _skin_and_hair(plan: _Plan, g: RegionGeometry, p: AlbedoParams, noise: Surfa
          p.brow_color())
     _mix(rgb, plan.lash_sel, plan.lash_alpha, p.brow_color())
     if len(hair_sel):
-        texture = np.clip(0.85 + 0.5 * hair_strands + 0.1 * patches[hair_sel], 0, 1)
+        texture = _texture(0.85, 0.5, hair_strands, 0.1, cand_patches.take(scalp))
         _mix(rgb, hair_sel, p.scalp_coverage * hair * texture, hair_col)
     if len(beard_sel):
         shadow = 0.75 * hair_col + 0.25 * np.array([0.05, 0.06, 0.09], dtype=np.float32)
-        texture = np.clip(0.7 + 0.8 * beard_strands + 0.2 * patches[beard_sel], 0, 1)
+        texture = _texture(0.7, 0.8, beard_strands, 0.2, patches.take(beard_sel))
         _mix(rgb, beard_sel, p.beard_density * beard * texture, shadow)
     clock("hair_mix")
     return rgb
@@ -493,30 +553,45 @@ _BLOCK = 65536
 
 
 def _atlas_image(plan: _Plan, rgb: np.ndarray) -> np.ndarray:
-    """Clip (3, N) colour to [0, 1] and place it in the (H, W, 3) atlas; unmapped texels get the
-    mean colour of the islands' texels (the float32 running sum in texel order, as
-    ``colours[inside].mean(0)`` makes it)."""
+    """Clip (3, N) colour to [0, 1] (in place) and place it in the (H, W, 3) atlas; unmapped
+    texels get the mean colour of the islands' texels (the float32 running sum in texel order,
+    as ``colours[inside].mean(0)`` makes it)."""
     tm = plan.surf.tm
     n = rgb.shape[1]
-    fill = np.full(3, 0.5, np.float32)
-    for c in range(3):
-        plane = rgb[c]
-        np.clip(plane, 0.0, 1.0, out=plane)
-        carry = np.float32(0.0)
-        for s in range(0, n, _BLOCK):
-            # Gutter texels add exactly 0 to the running sum.
-            block = plane[s:s + _BLOCK] * plan.inside_f[s:s + _BLOCK]
-            block[0] += carry
-            np.add.accumulate(block, out=block)
-            carry = block[-1]
-        fill[c] = carry
+    red = np.empty(min(n, _BLOCK), dtype=np.float32)
+    green_blue = np.empty(min(n, _BLOCK), dtype=np.complex64)
+    sum_r, sum_gb = np.float32(0.0), np.complex64(0.0)
+    for s in range(0, n, _BLOCK):
+        e = min(n, s + _BLOCK)
+        np.clip(rgb[:, s:e], 0.0, 1.0, out=rgb[:, s:e])
+        inside = plan.inside_f[s:e]  # gutter texels add exactly 0 to the running sums
+        r = np.multiply(rgb[0, s:e], inside, out=red[:e - s])
+        r[0] += sum_r
+        np.add.accumulate(r, out=r)
+        sum_r = r[-1]
+        # A complex64 sum is two float32 sums, green's and blue's, in one pass (their chains of
+        # dependent additions overlap).
+        gb = green_blue[:e - s]
+        np.multiply(rgb[1, s:e], inside, out=gb.real)
+        np.multiply(rgb[2, s:e], inside, out=gb.imag)
+        gb[0] += sum_gb
+        np.add.accumulate(gb, out=gb)
+        sum_gb = gb[-1]
+    fill = np.array([sum_r, sum_gb.real, sum_gb.imag], dtype=np.float32)
     if plan.n_inside:
         np.true_divide(fill, np.intp(plan.n_inside), out=fill, casting="unsafe")
     else:
         fill[:] = 0.5
     h, w = tm.shape
     img = np.empty((h * w, 3), dtype=np.float32)
-    img[:] = fill
-    for c in range(3):
-        img[:, c][tm.index] = rgb[c]
+    # Run by run of consecutive mapped texels: each texel of the atlas is written once, in order;
+    # the gaps are copied from rows of the fill colour (faster than broadcasting it).
+    gap = np.empty((plan.longest_gap, 3), dtype=np.float32)
+    gap[:] = fill
+    done = 0
+    for a, b, s in plan.runs:
+        img[done:a] = gap[:a - done]
+        img[a:b] = rgb[:, s:s + b - a].T
+        done = b
+    img[done:] = gap[:h * w - done]
     return img.reshape(h, w, 3)

@@ -165,7 +165,13 @@ def skin_reflectance(melanin, hemoglobin, eumelanin_fraction: float = 0.7, oxyge
     scatter = skin_scattering(wl)
     r_epi, t_epi = _km_layer(2.0 * (m * mel + (1 - m) * base), scatter, epidermis_mm)
     r_derm = _km_infinite(2.0 * (h * blood_absorption(oxygenation) + (1 - h) * base), scatter)
-    return r_epi + t_epi * t_epi * r_derm / (1.0 - r_epi * r_derm)
+    # r_epi + t_epi² r_derm / (1 - r_epi r_derm), the full-size terms in place.
+    den = r_epi * r_derm
+    np.subtract(1.0, den, out=den)
+    out = t_epi * t_epi * r_derm
+    out /= den
+    out += r_epi
+    return out
 
 
 def spectrum_to_linear_rgb(spectra: np.ndarray) -> np.ndarray:
@@ -232,28 +238,42 @@ class SkinLUT:
         sc_m, sc_h = np.float32(scale[0]), np.float32(scale[1])
         corners = self._corner_views()
         f32, f64 = np.float32, np.float64
+        m = min(n, _LUT_CHUNK)
+        top_buf, bottom_buf, mixed_buf = (np.empty(m, dtype=f64) for _ in range(3))
+        top32_buf, step_buf = np.empty(m, dtype=f32), np.empty(m, dtype=f32)
         for s in range(0, n, _LUT_CHUNK):
             e = min(n, s + _LUT_CHUNK)
-            fm = np.clip((log_melanin[s:e] - lo_m) * sc_m, 0, last)
-            fh = np.clip((log_hemoglobin[s:e] - lo_h) * sc_h, 0, last)
-            im = fm.astype(np.int32)
-            ih = fh.astype(np.int32)
-            am = (fm - im.astype(f32)).astype(f64)  # exact: a float32 minus its integer part
-            ah = (fh - ih.astype(f32)).astype(f64)
-            k32 = im * self.size
-            k32 += ih
-            k = k32.astype(np.intp)
+            fm = log_melanin[s:e] - lo_m
+            fm *= sc_m
+            np.clip(fm, 0, last, out=fm)
+            fh = log_hemoglobin[s:e] - lo_h
+            fh *= sc_h
+            np.clip(fh, 0, last, out=fh)
+            # Cells and fractions, in the positions' float type: floor is the integer part of these
+            # non-negative values, and a cell index (below size x size) is exact in float32.
+            im = np.floor(fm)
+            ih = np.floor(fh)
+            fm -= im  # exact: a float minus its integer part
+            fh -= ih
+            am = fm.astype(f64)
+            ah = fh.astype(f64)
+            im *= self.size
+            im += ih
+            k = im.astype(np.intp)
+            top, bottom, mixed = top_buf[:e - s], bottom_buf[:e - s], mixed_buf[:e - s]
+            top32, step = top32_buf[:e - s], step_buf[:e - s]
             for c, (p0, d0, p1, d1) in enumerate(corners):
-                top = d0.take(k)
+                # (into buffers reused from block to block; mode="wrap": the indices are in range)
+                d0.take(k, out=top, mode="wrap")
                 top *= ah
-                top += p0.take(k)
-                bottom = d1.take(k)
+                top += p0.take(k, out=mixed, mode="wrap")
+                d1.take(k, out=bottom, mode="wrap")
                 bottom *= ah
-                bottom += p1.take(k)
-                top32 = top.astype(f32)
-                step = bottom.astype(f32)
+                bottom += p1.take(k, out=mixed, mode="wrap")
+                np.copyto(top32, top, casting="same_kind")
+                np.copyto(step, bottom, casting="same_kind")
                 step -= top32
-                mixed = step.astype(f64)
+                np.copyto(mixed, step)
                 mixed *= am
                 mixed += top32
                 out[c, s:e] = mixed
@@ -273,7 +293,7 @@ class SkinLUT:
         return self._corners
 
 
-_LUT_CHUNK = 32768
+_LUT_CHUNK = 16384
 
 
 HAIR_FLOOR = 0.01

@@ -8,6 +8,7 @@ the triangle centroids.
 from __future__ import annotations
 
 import functools
+import itertools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -50,10 +51,13 @@ def _spots(surf: TexelSurface, g: RegionGeometry, tri: np.ndarray, centres: np.n
     texel_mm = surf.tri_texel_mm[tri]
     r = np.maximum(radii, 0.7 * texel_mm)
     strengths = strengths * (radii / r) ** 2
-    near = g.tri_tree.query_ball_point(centres, r + g.tri_reach.max())
-    spot = np.repeat(np.arange(len(centres)), [len(x) for x in near])
-    cand = np.concatenate([np.asarray(x, dtype=np.int64) for x in near]) if len(spot) else np.zeros(0, np.int64)
-    ok = np.linalg.norm(g.tri_centroid[cand] - centres[spot], axis=1) < r[spot] + g.tri_reach[cand]
+    # Unsorted: the order of a spot's triangles changes no texel's sum (a texel is in one triangle).
+    near = g.tri_tree.query_ball_point(centres, r + g.tri_reach.max(), return_sorted=False)
+    lengths = [len(x) for x in near]
+    spot = np.repeat(np.arange(len(centres)), lengths)
+    cand = np.fromiter(itertools.chain.from_iterable(near), dtype=np.int64, count=sum(lengths))
+    # take(axis=0): a faster row gather than fancy indexing (the same rows).
+    ok = np.linalg.norm(g.tri_centroid.take(cand, axis=0) - centres.take(spot, axis=0), axis=1) < r[spot] + g.tri_reach[cand]
     spot, cand = spot[ok], cand[ok]
     starts, stops = surf.tri_start[cand], surf.tri_start[cand + 1]
     counts = stops - starts
@@ -65,25 +69,35 @@ def _spots(surf: TexelSurface, g: RegionGeometry, tri: np.ndarray, centres: np.n
     within = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
     texel = surf.tri_order[starts[pair] + within]
     s = spot[pair]
-    d = np.linalg.norm(surf.tm.positions[texel] - centres[s].astype(np.float32), axis=1)
+    d = np.linalg.norm(surf.tm.positions.take(texel, axis=0) - centres.astype(np.float32).take(s, axis=0), axis=1)
     value = strengths[s] * smoothstep(r[s], 0.5 * r[s], d)
     n = len(surf.tm.index)
     if total > n // 16:  # dense: one bin per texel
         sums = np.bincount(texel, weights=value, minlength=n)
-        texels = np.flatnonzero(np.bincount(texel, minlength=n))
+        texels = np.flatnonzero(_marked(n, [texel]))
         return texels, sums[texels].astype(np.float32)
     texels, inverse = np.unique(texel, return_inverse=True)
     return texels, np.bincount(inverse, weights=value, minlength=len(texels)).astype(np.float32)
 
 
-def _sum_sparse(parts: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
-    """Sum sparse float32 texel values (each part's texels unique and sorted) in part order, in float32."""
+def _marked(n: int, texels: list[np.ndarray]) -> np.ndarray:
+    """(n,) bool, True at every texel in ``texels``: their union, sorted by np.flatnonzero (a
+    mask of the texel map is cheaper than sorting them)."""
+    mark = np.zeros(n, dtype=bool)
+    for t in texels:
+        mark[t] = True
+    return mark
+
+
+def _sum_sparse(parts: list[tuple[np.ndarray, np.ndarray]], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sum sparse float32 texel values (each part's texels unique and sorted, all below ``n``) in
+    part order, in float32."""
     parts = [pt for pt in parts if len(pt[0])]
     if not parts:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.float32)
     if len(parts) == 1:
         return parts[0]
-    texels = np.unique(np.concatenate([t for t, _ in parts]))
+    texels = np.flatnonzero(_marked(n, [t for t, _ in parts]))
     out = np.zeros(len(texels), dtype=np.float32)
     for t, v in parts:
         out[np.searchsorted(texels, t)] += v
@@ -114,7 +128,7 @@ def freckle_and_mole_texels(surf: TexelSurface, g: RegionGeometry, template: Tem
     if p.moles:
         tri, centres = _sample_on_surface(rng, template, g, weights.mole_tri, p.moles)
         parts.append(_spots(surf, g, tri, centres, rng.uniform(0.6, 2.0, len(tri)), rng.uniform(1.2, 2.3, len(tri))))
-    return _sum_sparse(parts)
+    return _sum_sparse(parts, len(surf.tm.index))
 
 
 def freckles_and_moles(surf: TexelSurface, g: RegionGeometry, template: Template, p: AlbedoParams) -> np.ndarray:

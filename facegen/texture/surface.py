@@ -65,36 +65,46 @@ class TexelSurface:
         or (C, len(sel)) at the texels ``sel`` only (``link``: ``self.link_at(sel)``, if kept).
 
         Bilinear in the atlas: ((v0 w0 + v1 w1) + v2 w2) + v3 w3 in float32 at every texel, in
-        blocks that stay in cache; each texel on its own, so a subset gets the same values.
+        blocks that stay in cache (a block's link entries are gathered with it); each texel on
+        its own, so a subset gets the same values.
         """
         coarse_planes = np.asarray(coarse_planes, dtype=np.float32)
         if self.link is None:
             return coarse_planes if sel is None else coarse_planes[:, sel]
         assert self.coarse is not None
         h, w = self.coarse.tm.shape
-        first, wts = link if link is not None else self.link if sel is None else self.link_at(sel)
-        n = len(first)
+        first, wts = link if link is not None else self.link
+        at = sel if link is None else None  # the texels whose link entries to gather, if any
+        n = len(first) if at is None else len(at)
         out = np.empty((len(coarse_planes), n), dtype=np.float32)
         images = np.zeros((len(coarse_planes), h * w + w + 1), dtype=np.float32)
-        images[:, self.coarse.tm.index] = coarse_planes
+        for image, plane in zip(images, coarse_planes):
+            image[self.coarse.tm.index] = plane  # one plane at a time: 2-d fancy indexing is slower
         corners = [(img, img[1:], img[w:], img[w + 1:]) for img in images]
+        term = np.empty(min(n, _UPSAMPLE_CHUNK), dtype=np.float32)
         for s in range(0, n, _UPSAMPLE_CHUNK):
             e = min(n, s + _UPSAMPLE_CHUNK)
-            k = first[s:e]
-            w0, w1, w2, w3 = wts[0, s:e], wts[1, s:e], wts[2, s:e], wts[3, s:e]
+            if at is None:
+                k = first[s:e]
+                w0, w1, w2, w3 = wts[0, s:e], wts[1, s:e], wts[2, s:e], wts[3, s:e]
+            else:
+                part = at[s:e]
+                k = first.take(part)
+                w0, w1, w2, w3 = (wts[j].take(part) for j in range(4))
+            t = term[:e - s]
             for c, (v0, v1, v2, v3) in enumerate(corners):
-                acc = v0.take(k)
+                # mode="wrap" (the indices are in range) spares take its buffered copy of ``out``.
+                acc = v0.take(k, out=out[c, s:e], mode="wrap")
                 acc *= w0
-                term = v1.take(k)
-                term *= w1
-                acc += term
-                term = v2.take(k)
-                term *= w2
-                acc += term
-                term = v3.take(k)
-                term *= w3
-                acc += term
-                out[c, s:e] = acc
+                v1.take(k, out=t, mode="wrap")
+                t *= w1
+                acc += t
+                v2.take(k, out=t, mode="wrap")
+                t *= w2
+                acc += t
+                v3.take(k, out=t, mode="wrap")
+                t *= w3
+                acc += t
         return out
 
     def link_at(self, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
