@@ -104,3 +104,42 @@ def test_training_start_sets_the_basis_from_the_training_maps(template, tmp_path
     stack = np.load(data / "skinparams_16.npy")
     assert torch.allclose(G.basis, low_rank_basis(stack, 2, arch.low_sigma), atol=1e-5)
     assert G.cfg.low_rank == 2
+
+
+def test_coefficient_calibration_gives_the_training_maps_moments():
+    from facegen.texture.gan import calibrate_coefficients
+
+    G = Generator(GanConfig(**SMALL, low_rank=3)).eval()
+    with torch.no_grad():
+        G.coef.weight.mul_(0.3)  # an under-dispersed, shifted coefficient head
+        G.coef.bias.fill_(0.5)
+    info = calibrate_coefficients(G, count=4096, seed=1)
+    assert max(info["std_before"]) < 0.6
+    with torch.no_grad():
+        ws = G.mapping(torch.randn(4096, 8, generator=torch.Generator().manual_seed(2)))
+        c = ((G.coef(ws[:, 0]) - G.coef_shift) @ G.coef_matrix).double()
+    assert c.mean(0).abs().max() < 0.1
+    assert torch.allclose(torch.cov(c.T), torch.eye(3, dtype=torch.float64), atol=0.1)
+
+
+def test_saved_low_rank_model_is_calibrated_and_the_run_resumes_uncalibrated(template, tmp_path):
+    import json
+
+    from facegen.io import trainstate
+    from facegen.texture.albedoset import write_albedo_set
+    from facegen.texture.sample import load_texture_gan
+    from facegen.texture.train_gan import GanTrainConfig, train_texture_gan
+
+    data = tmp_path / "set"
+    write_albedo_set(template, 4, 0, data, tile_px=32, train_px=32)
+    arch = GanConfig(**SMALL, low_rank=2)
+    cfg = GanTrainConfig(batch_size=2, kimg=0.002, checkpoint_minutes=0, sample_minutes=0)
+    train_texture_gan(data, tmp_path / "run", arch, cfg, template=template, progress=False)
+    G = load_texture_gan(tmp_path / "run")
+    assert not torch.equal(G.coef_matrix, torch.eye(2))
+    assert "coefficient_calibration" in json.loads((tmp_path / "run" / "config.json").read_text())
+    tensors, _ = trainstate.read_train_state(tmp_path / "run")
+    assert torch.equal(tensors["G_ema/coef_matrix"], torch.eye(2))
+    r = train_texture_gan(data, tmp_path / "run", arch, GanTrainConfig(**{**cfg.to_json(), "kimg": 0.004}),
+                          resume=True, template=template, progress=False)
+    assert r["kimg"] == 0.004

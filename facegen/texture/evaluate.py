@@ -222,16 +222,22 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 def upscaler_report(net, hr_images_srgb: list[np.ndarray], template: Template | None = None) -> dict:
     """hr_images_srgb: full-size (H, W, 3) sRGB-encoded float maps in [0, 1]. With ``template``, a
     detail synthesizer gets each map's hair opacity fitted from the shrunk map (at 64 px tiles,
-    as a skin-parameter generator gives it), else its training mean."""
+    as a skin-parameter generator gives it), else its training mean. The input is what the stage
+    is made for: the map shrunk x scale, or for a detail model with source_scale k the map
+    shrunk k times further and brought back bilinearly (detail.source_input); bicubic starts
+    from the same input."""
     import torch
 
-    from .upscaler import atlas_downscale, bicubic_up, upscale_tiled
+    from .detail import source_input
+    from .upscaler import bicubic_up, upscale_tiled
 
     s = net.cfg.scale
+    detail = getattr(net, "detail", None)
+    k = detail.cfg.source_scale if detail is not None else 1
     rows = []
     for j, hr in enumerate(hr_images_srgb):
         t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1), dtype=np.float32))[None]
-        low = atlas_downscale(t, s)
+        low = source_input(t, s, k)
         with torch.no_grad():
             sr = net.upscale(low) if hasattr(net, "upscale") else upscale_tiled(net.eval(), low)
             sr = sr.clamp(0, 1)[0].permute(1, 2, 0).numpy()
@@ -250,7 +256,7 @@ def upscaler_report(net, hr_images_srgb: list[np.ndarray], template: Template | 
         rows.append((psnr(sr, hr), psnr(bi, hr), high_frequency_energy(sr, s) / e_hr,
                      high_frequency_energy(bi, s) / e_hr))
     r = np.array(rows)
-    return {"maps": len(rows), "psnr_model_db": float(r[:, 0].mean()), "psnr_bicubic_db": float(r[:, 1].mean()),
+    return {"maps": len(rows), "source_scale": k, "psnr_model_db": float(r[:, 0].mean()), "psnr_bicubic_db": float(r[:, 1].mean()),
             "psnr_gain_db": float((r[:, 0] - r[:, 1]).mean()), "hf_ratio_model": float(r[:, 2].mean()),
             "hf_ratio_bicubic": float(r[:, 3].mean())}
 

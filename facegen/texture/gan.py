@@ -391,6 +391,11 @@ class Generator(nn.Module):
             self.register_buffer("basis", torch.zeros(cfg.low_rank, cfg.channels, cfg.height, cfg.width))
             self.register_buffer("hp_bound", torch.ones(cfg.channels, cfg.height, cfg.width))
             self.coef = EqLinear(cfg.w_dim, cfg.low_rank)
+            # Calibration of the coefficients' first two moments to the training maps' (mean 0,
+            # covariance I by construction of the basis): coef' = (coef - shift) @ matrix.
+            # Identity while training; set on the exported generator (calibrate_coefficients).
+            self.register_buffer("coef_shift", torch.zeros(cfg.low_rank))
+            self.register_buffer("coef_matrix", torch.eye(cfg.low_rank))
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
         """Generator output -> sRGB-encoded colour (N, 3, out_height, out_width) in [-1, 1]."""
@@ -429,7 +434,7 @@ class Generator(nn.Module):
             layer += b.num_conv
             w_index += b.num_conv
         if self.cfg.low_rank:
-            coef = self.coef(ws[:, 0])
+            coef = (self.coef(ws[:, 0]) - self.coef_shift) @ self.coef_matrix
             high = self.hp_bound * torch.tanh((img - blur(img, self.cfg.low_sigma)) / self.hp_bound)
             img = high + self.base + torch.einsum("nk,kchw->nchw", coef, self.basis)
         elif self.cfg.mean_base:
@@ -455,6 +460,27 @@ def blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
     c = x.shape[1]
     x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
     return F.conv2d(F.pad(x, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+
+
+@torch.no_grad()
+def calibrate_coefficients(G: Generator, count: int = 4096, seed: int = 0) -> dict:
+    """Set a low-rank generator's coefficient calibration so that over ``count`` latents its
+    coefficients have the training maps' mean (0) and covariance (I): whitening by the
+    generated covariance's inverse square root. Adversarial training leaves the mapping
+    network's coefficient distribution under-dispersed (0.77 of the training maps' spread
+    in every colour feature after 43 kimg); the calibration keeps its learned shape and
+    corrects its first two moments, from the training maps' known moments only. Returns the
+    generated coefficients' mean |shift| and standard deviations before calibration."""
+    z = torch.randn(count, G.cfg.z_dim, generator=torch.Generator().manual_seed(seed))
+    c = G.coef(G.mapping(z)[:, 0]).double()
+    mean = c.mean(0)
+    cov = torch.cov(c.T)
+    vals, vecs = torch.linalg.eigh(cov)
+    inv_sqrt = vecs @ torch.diag(vals.clamp(min=1e-8).rsqrt()) @ vecs.T
+    G.coef_shift.copy_(mean.float())
+    G.coef_matrix.copy_(inv_sqrt.float())
+    return {"count": count, "std_before": [round(float(v), 4) for v in cov.diagonal().sqrt()],
+            "mean_before_abs": round(float(mean.abs().mean()), 4)}
 
 
 HP_BOUND = 3.0  # high-pass bound of a low-rank generator, in the training maps' standard deviations

@@ -14,6 +14,7 @@ the end; sample grids (fixed latents, the EMA generator) every ``sample_minutes`
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -31,7 +32,16 @@ from ..io.images import write_image
 from . import runs
 from .ada import AdaController, augment
 from .albedoset import load_albedo_set
-from .gan import Discriminator, GanConfig, Generator, count_params, high_pass_bound, item_inputs, low_rank_basis
+from .gan import (
+    Discriminator,
+    GanConfig,
+    Generator,
+    calibrate_coefficients,
+    count_params,
+    high_pass_bound,
+    item_inputs,
+    low_rank_basis,
+)
 
 KIND = "texture-gan"
 
@@ -185,8 +195,13 @@ def model_config(arch: GanConfig, cfg: GanTrainConfig, data_meta: dict, s: _Stat
 
 
 def save(out: Path, s: _State, arch: GanConfig, cfg: GanTrainConfig, data_meta: dict) -> None:
-    """The EMA generator as the model, then the full training state."""
-    save_checkpoint(out, s.G_ema.state_dict(), model_config(arch, cfg, data_meta, s))
+    """The EMA generator as the model (a low-rank one with its coefficients calibrated:
+    gan.calibrate_coefficients), then the full training state (uncalibrated)."""
+    model, config = s.G_ema, model_config(arch, cfg, data_meta, s)
+    if arch.low_rank:
+        model = copy.deepcopy(s.G_ema)
+        config["coefficient_calibration"] = calibrate_coefficients(model, seed=cfg.seed)
+    save_checkpoint(out, model.state_dict(), config)
     tensors = {}
     tensors.update(trainstate.module_tensors("G", s.G))
     tensors.update(trainstate.module_tensors("D", s.D))
@@ -214,8 +229,9 @@ def restore(out: Path, arch: GanConfig, cfg: GanTrainConfig) -> _State:
                             path=out / trainstate.STATE_JSON, key=f"train.{key}")
     s = build_state(arch, cfg)
     for name, module in (("G", s.G), ("D", s.D), ("G_ema", s.G_ema)):
-        for k, v in module.state_dict().items():  # runs saved before the residual bound existed
-            if k == "residual_bound" and f"{name}/{k}" not in tensors:
+        for k, v in module.state_dict().items():
+            # runs saved before the residual bound / the coefficient calibration existed
+            if k in ("residual_bound", "coef_shift", "coef_matrix") and f"{name}/{k}" not in tensors:
                 tensors[f"{name}/{k}"] = v
         trainstate.load_module(name, module, tensors, out / trainstate.STATE_TENSORS)
     trainstate.load_optimizer("opt_g", s.opt_g, tensors, meta["opt_g"])
