@@ -90,22 +90,6 @@ def test_fill_outside_gives_off_island_texels_the_island_mean():
         assert torch.allclose(off, on.mean(1, keepdim=True).expand_as(off), atol=1e-4)
 
 
-def test_training_start_sets_the_basis_from_the_training_maps(template, tmp_path):
-    from facegen.texture.albedoset import write_albedo_set
-    from facegen.texture.sample import load_texture_gan
-    from facegen.texture.train_gan import GanTrainConfig, train_texture_gan
-
-    data = tmp_path / "set"
-    write_albedo_set(template, 4, 0, data, tile_px=32, train_px=32)
-    arch = GanConfig(**SMALL, low_rank=2)
-    cfg = GanTrainConfig(batch_size=2, kimg=0.002, checkpoint_minutes=0, sample_minutes=0)
-    train_texture_gan(data, tmp_path / "run", arch, cfg, template=template, progress=False)
-    G = load_texture_gan(tmp_path / "run")
-    stack = np.load(data / "skinparams_16.npy")
-    assert torch.allclose(G.basis, low_rank_basis(stack, 2, arch.low_sigma), atol=1e-5)
-    assert G.cfg.low_rank == 2
-
-
 def test_coefficient_calibration_gives_the_training_maps_moments():
     from facegen.texture.gan import calibrate_coefficients
 
@@ -122,7 +106,7 @@ def test_coefficient_calibration_gives_the_training_maps_moments():
     assert torch.allclose(torch.cov(c.T), torch.eye(3, dtype=torch.float64), atol=0.1)
 
 
-def test_saved_low_rank_model_is_calibrated_and_the_run_resumes_uncalibrated(template, tmp_path):
+def test_training_sets_the_basis_saves_a_calibrated_model_and_resumes_uncalibrated(template, tmp_path):
     import json
 
     from facegen.io import trainstate
@@ -136,6 +120,8 @@ def test_saved_low_rank_model_is_calibrated_and_the_run_resumes_uncalibrated(tem
     cfg = GanTrainConfig(batch_size=2, kimg=0.002, checkpoint_minutes=0, sample_minutes=0)
     train_texture_gan(data, tmp_path / "run", arch, cfg, template=template, progress=False)
     G = load_texture_gan(tmp_path / "run")
+    assert G.cfg.low_rank == 2  # the training maps' own modes, set when training starts
+    assert torch.allclose(G.basis, low_rank_basis(np.load(data / "skinparams_16.npy"), 2, arch.low_sigma), atol=1e-5)
     assert not torch.equal(G.coef_matrix, torch.eye(2))
     assert "coefficient_calibration" in json.loads((tmp_path / "run" / "config.json").read_text())
     tensors, _ = trainstate.read_train_state(tmp_path / "run")
