@@ -272,7 +272,7 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
     further holds (:func:`source_input`; DetailConfig.source_scale).
 
     ``template``: region-aware noise. Each of the layout's regions (face, lips, eyes, scalp,
-    neck: evaluate.full_region_masks) gets its own tiles, shaped to the power spectrum of that
+    neck: masks.full_region_masks) gets its own tiles, shaped to the power spectrum of that
     region's real detail (64 px windows: its roll-off and its orientation, the lips' vertical
     furrows) and mapped onto that region's distribution of detail (the skew of pits and furrows);
     texels in no region count as face, and regions blend over a grid texel or two.
@@ -291,7 +291,7 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
     full = dataset.tile_px
     regions: tuple[str, ...] = ()
     if template is not None:
-        from .evaluate import FULL_REGIONS, full_region_masks
+        from .masks import FULL_REGIONS, full_region_masks
 
         regions = FULL_REGIONS
         full_masks = full_region_masks(template, full)

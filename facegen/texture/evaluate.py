@@ -53,7 +53,15 @@ import numpy as np
 from scipy import linalg
 
 from . import atlas as atlas_mod
-from .masks import RegionMasks, check_mask_size, rasterize, region_masks, texel_fields  # noqa: F401 (RegionMasks re-exported)
+from .masks import (  # noqa: F401 (RegionMasks, FULL_REGIONS, full_region_masks re-exported)
+    FULL_REGIONS,
+    RegionMasks,
+    check_mask_size,
+    full_region_masks,
+    rasterize,
+    region_masks,
+    texel_fields,
+)
 from .pixels import high_frequency_energy  # noqa: F401 (re-exported)
 from .skin import ita_degrees, linear_rgb_to_lab, linear_to_srgb
 
@@ -371,26 +379,8 @@ def texture_report(template: Template, generated: np.ndarray, train: np.ndarray,
 # --------------------------------------------------------------------------------------------
 # Full resolution: high-pass patches and high-frequency energy per region (issue 20)
 
-FULL_REGIONS = ("face", "lips", "eyes", "scalp", "neck")
 PATCH = 64
 HP_SIGMA = 4.0  # px at 1024 per tile: the detail a x8 stage adds (scale / 2, as the upscaler measure)
-
-
-@functools.lru_cache(maxsize=2)
-def full_region_masks(template: Template, tile_px: int) -> dict:
-    """(H, W) bool masks of FULL_REGIONS at ``tile_px``: face (forehead and cheeks skin, also
-    nose, chin and the rest of the face part off lips and eyes), lips (vermilion), eyes (the
-    lids, within 12 mm of the lid contour), scalp (above the ears' top, off the face), neck
-    (below the jaw line, off the face and ears)."""
-    surf, g, ch, y = texel_fields(template, tile_px)
-    sel = {
-        "face": (ch["face"] > 0.7) & (ch["lip_sd"] > 3.0) & (ch["eye_d"] > 12.0) & (ch["brow_dh"] > 8.0),
-        "lips": (ch["lip_sd"] < -0.5) & (ch["lip_inner_d"] > 1.0),
-        "eyes": (ch["eye_d"] < 12.0) & (ch["eye_d"] > 0.8),
-        "scalp": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y > g.ear_top_y + 10.0),
-        "neck": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y < g.chin_y - 15.0),
-    }
-    return rasterize(surf, sel)
 
 
 @functools.lru_cache(maxsize=2)

@@ -66,3 +66,25 @@ def check_mask_size(masks: RegionMasks, h: int) -> RegionMasks:
     if masks.tile_px == h:
         return masks
     raise ValueError(f"masks are for {masks.tile_px} px tiles, images are {h} px")
+
+
+# The full-resolution regions of the patch measures (evaluate.py) and of the region-aware detail
+# (detail.py): one definition for both.
+FULL_REGIONS = ("face", "lips", "eyes", "scalp", "neck")
+
+
+@functools.lru_cache(maxsize=2)
+def full_region_masks(template: Template, tile_px: int) -> dict:
+    """(H, W) bool masks of FULL_REGIONS at ``tile_px``: face (forehead and cheeks skin, also
+    nose, chin and the rest of the face part off lips and eyes), lips (vermilion), eyes (the
+    lids, within 12 mm of the lid contour), scalp (above the ears' top, off the face), neck
+    (below the jaw line, off the face and ears)."""
+    surf, g, ch, y = texel_fields(template, tile_px)
+    sel = {
+        "face": (ch["face"] > 0.7) & (ch["lip_sd"] > 3.0) & (ch["eye_d"] > 12.0) & (ch["brow_dh"] > 8.0),
+        "lips": (ch["lip_sd"] < -0.5) & (ch["lip_inner_d"] > 1.0),
+        "eyes": (ch["eye_d"] < 12.0) & (ch["eye_d"] > 0.8),
+        "scalp": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y > g.ear_top_y + 10.0),
+        "neck": (ch["face"] < 0.2) & (ch["ears"] < 0.1) & (y < g.chin_y - 15.0),
+    }
+    return rasterize(surf, sel)
