@@ -148,9 +148,12 @@ def per_map_values(params: torch.Tensor, inside: torch.Tensor | None = None) -> 
     return (x * m).sum((2, 3)) / m.sum().clamp(min=1)
 
 
-def residual_bound(stack: np.ndarray, quantile: float = 0.99) -> np.ndarray:
+def residual_bound(stack: np.ndarray, quantile: float = 0.95) -> np.ndarray:
     """(h, w) float32 per-texel bound of the residual, from fitted maps (N, 10, h, w): the
     ``quantile`` over the maps of the largest channel's |residual|, widened by a 3 x 3 maximum.
+    (At the 99th percentile the low-rank generator's out-of-gamut skin texels, 1.5 %, were a few
+    maps whose residual ran to the bound where one training map in a hundred needed it; at the
+    95th, 0.7 %.)
 
     Where the skin model explains the training maps (skin: about 0.02 linear) a generator can
     then add no more residual than they needed, so no colour cast; where it does not (the lips'
