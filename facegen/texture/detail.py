@@ -46,7 +46,6 @@ from ..core.errors import BadInputError
 from .upscaler import atlas_downscale
 
 BAND_SIGMAS = (0.0, 1.0, 2.0, 4.0)  # band b is G_{s_b} - G_{s_{b+1}} (s = 0: the image itself)
-N_BANDS = len(BAND_SIGMAS) - 1  # of a source_scale 1 model; DetailConfig.sigmas in general
 QUANTILES = np.linspace(0.0, 1.0, 65)
 _STREAM = 0x5D37A11  # the detail's own random stream of an item (independent of z and the GAN noise)
 
@@ -396,11 +395,10 @@ def _region_grid(masks: dict, regions: tuple[str, ...], grid: tuple[int, int], s
 def _window_spectrum(x: np.ndarray, mask: np.ndarray, rng, windows: int = 24) -> np.ndarray:
     """Mean power spectrum (P, P) of Hann-windowed P x P windows of x (H, W) lying at least
     70 % in ``mask``, at most ``windows`` of them (zeros if there are none)."""
+    from .masks import window_cover
+
     p = SPECTRUM_PX
-    c = np.pad(np.cumsum(np.cumsum(mask, 0), 1), ((1, 0), (1, 0)))
-    rows, cols = np.arange(0, x.shape[0] - p + 1, p // 2), np.arange(0, x.shape[1] - p + 1, p // 2)
-    r, q = (a.ravel() for a in np.meshgrid(rows, cols, indexing="ij"))
-    share = (c[r + p, q + p] - c[r, q + p] - c[r + p, q] + c[r, q]) / p ** 2
+    r, q, share = window_cover(mask, p)
     ok = np.flatnonzero(share >= 0.7)
     if len(ok) == 0:
         return np.zeros((p, p))

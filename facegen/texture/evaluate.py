@@ -53,14 +53,13 @@ import numpy as np
 from scipy import linalg
 
 from . import atlas as atlas_mod
-from .masks import (  # noqa: F401 (RegionMasks, FULL_REGIONS, full_region_masks re-exported)
+from .masks import (  # noqa: F401 (RegionMasks re-exported)
     FULL_REGIONS,
     RegionMasks,
     check_mask_size,
     full_region_masks,
-    rasterize,
     region_masks,
-    texel_fields,
+    window_cover,
 )
 from .pixels import high_frequency_energy  # noqa: F401 (re-exported)
 from .skin import ita_degrees, linear_rgb_to_lab, linear_to_srgb
@@ -390,12 +389,7 @@ def patch_corners(template: Template, tile_px: int, patch: int = PATCH, per_regi
     masks = full_region_masks(template, tile_px)
     out = {}
     for name, m in masks.items():
-        c = np.pad(np.cumsum(np.cumsum(m, 0), 1), ((1, 0), (1, 0)))
-        rows = np.arange(0, m.shape[0] - patch + 1, patch // 2)
-        cols = np.arange(0, m.shape[1] - patch + 1, patch // 2)
-        r, q = np.meshgrid(rows, cols, indexing="ij")
-        r, q = r.ravel(), q.ravel()
-        share = (c[r + patch, q + patch] - c[r, q + patch] - c[r + patch, q] + c[r, q]) / patch ** 2
+        r, q, share = window_cover(m, patch)
         ok = np.flatnonzero(share >= 0.7)
         if len(ok) == 0:  # small regions at low resolution: the best-covered patches
             ok = np.argsort(-share)[:per_region]

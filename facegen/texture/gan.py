@@ -47,6 +47,7 @@ from torch import nn
 
 from ..core.errors import BadInputError
 from .skinparams import ParamRange, bound_params
+from .upscaler import blur as gaussian_blur
 
 LRELU_GAIN = math.sqrt(2.0)
 
@@ -452,14 +453,8 @@ class Generator(nn.Module):
 
 
 def blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Separable Gaussian blur of (N, C, H, W), edges replicated (per item: batch-independent)."""
-    r = max(1, int(math.ceil(3 * sigma)))
-    t = torch.arange(-r, r + 1, dtype=x.dtype)
-    k = torch.exp(-0.5 * (t / sigma) ** 2)
-    k = k / k.sum()
-    c = x.shape[1]
-    x = F.conv2d(F.pad(x, (r, r, 0, 0), mode="replicate"), k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
-    return F.conv2d(F.pad(x, (0, 0, r, r), mode="replicate"), k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+    """The low-rank split's Gaussian blur: upscaler.blur with edges replicated."""
+    return gaussian_blur(x, sigma, mode="replicate")
 
 
 @torch.no_grad()
@@ -488,8 +483,9 @@ HP_FLOOR = 0.02  # ... and at least this (model units), where the maps have next
 
 
 def high_pass_bound(maps: np.ndarray, sigma: float) -> torch.Tensor:
-    """(C, H, W): HP_BOUND x the per-texel standard deviation over ``maps`` (N, C, H, W) of
-    their high-pass part (map minus its blur by sigma), at least HP_FLOOR."""
+    """(C, H, W): HP_BOUND x the per-texel root mean square over ``maps`` (N, C, H, W) of their
+    high-pass part (map minus its blur by sigma; its mean over the maps is near 0, so about its
+    standard deviation), at least HP_FLOOR."""
     with torch.no_grad():
         x = torch.from_numpy(np.asarray(maps, np.float32))
         high = x - blur(x, sigma)

@@ -68,6 +68,15 @@ def check_mask_size(masks: RegionMasks, h: int) -> RegionMasks:
     raise ValueError(f"masks are for {masks.tile_px} px tiles, images are {h} px")
 
 
+def window_cover(mask: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, share): top-left corners of the p x p windows on a stride-p/2 grid over
+    ``mask`` (H, W) and the share of each window's texels inside it (summed-area table)."""
+    c = np.pad(np.cumsum(np.cumsum(mask, 0), 1), ((1, 0), (1, 0)))
+    rows, cols = np.arange(0, mask.shape[0] - p + 1, p // 2), np.arange(0, mask.shape[1] - p + 1, p // 2)
+    r, q = (a.ravel() for a in np.meshgrid(rows, cols, indexing="ij"))
+    return r, q, (c[r + p, q + p] - c[r, q + p] - c[r + p, q] + c[r, q]) / p ** 2
+
+
 # The full-resolution regions of the patch measures (evaluate.py) and of the region-aware detail
 # (detail.py): one definition for both.
 FULL_REGIONS = ("face", "lips", "eyes", "scalp", "neck")

@@ -340,14 +340,18 @@ def gaussian_kernel(sigma: float, radius: int | None = None) -> torch.Tensor:
     return k / k.sum()
 
 
-def blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Separable Gaussian blur of (N, C, H, W), reflect padding."""
+def blur(x: torch.Tensor, sigma: float, mode: str = "reflect") -> torch.Tensor:
+    """Separable Gaussian blur of (N, C, H, W), edges padded by ``mode`` ("reflect", or
+    "replicate"; reflect falls back to replicate on images smaller than the kernel). Each item
+    on its own: batch-independent."""
     if sigma <= 0:
         return x
-    k = gaussian_kernel(sigma)
+    k = gaussian_kernel(sigma).to(x.dtype)
     r = len(k) // 2
     c = x.shape[1]
-    x = F.pad(x, (r, r, r, r), mode="reflect") if min(x.shape[2:]) > r else F.pad(x, (r, r, r, r), mode="replicate")
+    if mode == "reflect" and min(x.shape[2:]) <= r:
+        mode = "replicate"
+    x = F.pad(x, (r, r, r, r), mode=mode)
     x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
     return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
