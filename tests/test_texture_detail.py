@@ -149,3 +149,43 @@ def test_region_aware_detail_has_each_regions_own_tiles_and_distribution(painted
     a = model.synthesize(base, 3, 1)
     again = load_upscaler(tmp_path / "reg").detail.synthesize(base, 3, 1)
     assert np.array_equal(a, again) and not np.array_equal(a, model.synthesize(base, 3, 2))
+
+
+def _line_map(c: float, tile_px: int = 128) -> np.ndarray:
+    """A flat map of brightness c with a thin dark line whose contrast goes with c (as a lip line's
+    with the lips' colour): the detail a x8 shrink loses there is linear in the map's colour."""
+    img = np.full((tile_px, 2 * tile_px, 3), c, np.float32)
+    img[:, 61:64] *= 0.4
+    return img
+
+
+def test_layout_gain_follows_each_maps_own_contrast(tmp_path):
+    import json
+
+    from facegen.io.images import write_image
+
+    folder = tmp_path / "lines"
+    folder.mkdir()
+    levels = [0.3, 0.4, 0.5, 0.6, 0.7, 0.8]
+    for i, c in enumerate(levels):
+        write_image(folder / f"albedo_0_{i}.png", np.round(_line_map(c) * 255).astype(np.uint8))
+    (folder / "albedo.json").write_text(json.dumps({
+        "format": "facegen-albedo", "version": 1, "source": "procedural", "count": len(levels), "tile_px": 128,
+        "width": 256, "height": 128, "template": {"name": "test", "hash": "test"},
+        "items": [{"index": i, "file": f"albedo_0_{i}.png"} for i in range(len(levels))]}))
+    data = load_albedo_set(folder)
+    errors = {}
+    for gain in (False, True):
+        model = fit_detail(data, None, maps=len(levels), layout_fraction=0.05, layout_gain=gain, progress=False)
+        assert model.cfg.layout_gain == gain and (model.layout_gain is not None) == gain
+        save_bicubic_detail(model, tmp_path / f"g{gain}")
+        stage = load_upscaler(tmp_path / f"g{gain}")  # stored and loaded whole
+        err = []
+        for c in (0.35, 0.75):  # maps of contrasts between and beside the training maps'
+            hr = _line_map(c)
+            low = atlas_downscale(torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None], 8)
+            out = stage.upscale(low)[0].permute(1, 2, 0).numpy()
+            err.append(float(np.abs(out - hr)[:, 56:70].mean()))
+        errors[gain] = np.mean(err)
+    # one mean layout is right for the average map only; the gain follows each map's own line
+    assert errors[True] < 0.3 * errors[False]

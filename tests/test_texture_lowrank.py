@@ -129,3 +129,50 @@ def test_training_sets_the_basis_saves_a_calibrated_model_and_resumes_uncalibrat
     r = train_texture_gan(data, tmp_path / "run", arch, GanTrainConfig(**{**cfg.to_json(), "kimg": 0.004}),
                           resume=True, template=template, progress=False)
     assert r["kimg"] == 0.004
+    # with a coefficient bank: the training maps' own coefficients, and no calibration to apply
+    from facegen.texture.gan import low_rank_coefficients
+
+    bank = GanConfig(**SMALL, low_rank=2, coef_bank=4)
+    train_texture_gan(data, tmp_path / "bank", bank, cfg, template=template, progress=False)
+    Gb = load_texture_gan(tmp_path / "bank")
+    stack = np.load(data / "skinparams_16.npy")
+    assert torch.allclose(Gb.coef_values, low_rank_coefficients(stack, Gb.basis, bank.low_sigma), atol=1e-5)
+    assert "coefficient_calibration" not in json.loads((tmp_path / "bank" / "config.json").read_text())
+    with pytest.raises(BadInputError) as e:
+        train_texture_gan(data, tmp_path / "bank5", GanConfig(**SMALL, low_rank=2, coef_bank=5), cfg,
+                          template=template, progress=False)
+    assert e.value.key == "coef_bank"
+
+
+def test_coefficient_bank_draws_the_maps_own_coefficients_with_their_moments():
+    from facegen.texture.gan import low_rank_coefficients
+
+    maps, _ = _smooth_maps(60, 3)
+    cfg = GanConfig(**SMALL, low_rank=3, coef_bank=60, coef_bandwidth=0.5)
+    assert GanConfig.from_json(cfg.to_json()) == cfg and "coef_bank" not in GanConfig(**SMALL, low_rank=3).to_json()
+    G = Generator(cfg).eval()
+    basis = low_rank_basis(maps, 3, 2.0)
+    coefs = low_rank_coefficients(maps, basis, 2.0)
+    # the maps' coordinates: mean 0, covariance I, and they rebuild the maps' low-pass part
+    assert coefs.mean(0).abs().max() < 1e-4
+    assert torch.allclose(torch.cov(coefs.T.double()), torch.eye(3, dtype=torch.float64), atol=1e-3)
+    with torch.no_grad():
+        G.base.copy_(torch.from_numpy(maps.mean(0, keepdims=True)))
+        G.basis.copy_(basis)
+        G.coef_values.copy_(coefs)
+        z = torch.randn(8192, 8, generator=torch.Generator().manual_seed(3))
+        c = G.prior_coefficients(z).double()
+        # a draw is a kernel around one training map's coefficients: the maps' moments again
+        assert c.mean(0).abs().max() < 0.06
+        assert torch.allclose(torch.cov(c.T), torch.eye(3, dtype=torch.float64), atol=0.08)
+        # each item's draw depends on its own z only, and the output's low part is that draw
+        assert torch.equal(G.prior_coefficients(z[5:6]), G.prior_coefficients(z)[5:6])
+        zin, coef = G.latent_input(z[:4])
+        assert torch.equal(zin[:, :3], coef) and torch.equal(zin[:, 3:], z[:4, 3:])
+        out = G(z[:4])
+        expect = G.base + torch.einsum("nk,kchw->nchw", coef, G.basis)
+    assert torch.allclose(out, expect, atol=1e-5)  # to-RGB weights at zero: the low-rank draw itself
+    for bad in (dict(low_rank=0, mean_base=True, coef_bank=4), dict(low_rank=3, coef_bank=4, coef_bandwidth=1.0)):
+        with pytest.raises(BadInputError) as e:
+            GanConfig(**{**SMALL, **bad})
+        assert e.value.key == "coef_bank"

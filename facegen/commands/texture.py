@@ -115,6 +115,11 @@ def data_import_albedo(folder, out, size, train_size, overwrite, src):
               help="Blur (texels) splitting low from high frequencies for --low-rank.")
 @click.option("--fill-outside", is_flag=True,
               help="skin-params: decoded texels off the UV islands get the map's mean island colour.")
+@click.option("--coef-prior", is_flag=True,
+              help="With --low-rank: draw the modes' coefficients from a kernel density over the training maps' own "
+                   "(the synthesis conditioned on them) instead of learning them (docs/textures.md).")
+@click.option("--coef-bandwidth", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.3,
+              show_default=True, help="--coef-prior: the kernel's width, in the coefficients' standard deviations.")
 @click.option("--output", type=click.Choice(["rgb", "skin-params"]), default="rgb", show_default=True,
               help="What G makes: sRGB atlases, or skin-model parameter maps (melanin, hemoglobin, hair, "
                    "residual; colour by texture/skinparams.py), the maps fitted per texel for training.")
@@ -128,8 +133,8 @@ def data_import_albedo(folder, out, size, train_size, overwrite, src):
 @click.option("--threads", type=click.IntRange(min=1), help="torch threads (default: torch's own choice).")
 @user_errors
 def train_texture(data, out, height, latent, mapping_layers, channel_base, channel_max, kimg, minutes, batch_size,
-                  lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, low_rank, low_sigma, fill_outside, output, decode_scale,
-                  checkpoint_minutes, sample_minutes, resume, dry_run, src, threads):
+                  lr, gamma, ada, ada_target, ada_kimg, seed, mean_base, low_rank, low_sigma, fill_outside, coef_prior, coef_bandwidth,
+                  output, decode_scale, checkpoint_minutes, sample_minutes, resume, dry_run, src, threads):
     """Train the StyleGAN2-ADA-style texture generator on an albedo set.
 
     Writes weights.safetensors + config.json (the EMA generator) every --checkpoint-minutes,
@@ -140,13 +145,16 @@ def train_texture(data, out, height, latent, mapping_layers, channel_base, chann
       facegen train texture --data data/albedo --out models/texture-gan --minutes 85
       facegen train texture --data data/albedo --out models/texture-gan --resume --minutes 30
     """
+    from ..texture import load_albedo_set
     from ..texture.gan import GanConfig
     from ..texture.train_gan import GanTrainConfig, train_texture_gan
 
+    coef_bank = len(load_albedo_set(data)) if coef_prior else 0
     arch = GanConfig(height=height, width=2 * height, z_dim=latent, w_dim=latent, mapping_layers=mapping_layers,
                      channel_base=channel_base, channel_max=channel_max, mean_base=mean_base, output=output,
                      channels=3 if output == "rgb" else 10, decode_scale=decode_scale, low_rank=low_rank,
-                     low_sigma=low_sigma, fill_outside=fill_outside)
+                     low_sigma=low_sigma, fill_outside=fill_outside, coef_bank=coef_bank,
+                     coef_bandwidth=coef_bandwidth)
     cfg = GanTrainConfig(batch_size=batch_size, lr=lr, kimg=kimg, max_minutes=minutes, r1_gamma=gamma, ada=ada,
                          ada_target=ada_target, ada_kimg=ada_kimg, seed=seed,
                          checkpoint_minutes=checkpoint_minutes, sample_minutes=sample_minutes)
@@ -408,11 +416,15 @@ def texture_sample(count, seed, out, model_name, upscaler_name, no_upscaler, exr
 @click.option("--regions", is_flag=True,
               help="Region-aware noise: face, lips, eyes, scalp and neck each get tiles shaped to their own "
                    "detail's spectrum and distribution (docs/textures.md).")
+@click.option("--layout-gain", is_flag=True,
+              help="Bicubic base only: the layout map follows each map's own contrast (a per-texel linear function "
+                   "of the input's colour) instead of adding the training maps' mean.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--overwrite", is_flag=True, help="Replace an existing folder at --out.")
 @click.option("--src", type=click.Path(), help=SRC_HELP)
 @user_errors
-def train_detail_cmd(data, upscaler_name, out, maps, hair_px, source_scale, regions, seed, overwrite, src):
+def train_detail_cmd(data, upscaler_name, out, maps, hair_px, source_scale, regions, layout_gain, seed, overwrite,
+                     src):
     """Fit the x8 stage's detail synthesizer (texture/detail.py) to an albedo set's full-size maps.
 
     
@@ -446,10 +458,10 @@ def train_detail_cmd(data, upscaler_name, out, maps, hair_px, source_scale, regi
         stack = skin_param_stack(dataset, hair_px, template)
         hair = (np.clip(np.asarray(stack[:maps, 2]), -1, 1) + 1) * 0.5
     model = fit_detail(dataset, up, maps=maps, hair_maps=hair, seed=seed, source_scale=int(source_scale),
-                       template=template if regions else None)
+                       template=template if regions else None, layout_gain=layout_gain)
     extra = {"data": str(data), "maps": min(maps, len(dataset)), "hair_px": hair_px, "seed": seed,
              "energy_calibration": round(model.calibration, 4), "band_gains": list(model.band_gains),
-             "source_scale": int(source_scale), "regions": bool(regions),
+             "source_scale": int(source_scale), "regions": bool(regions), "layout_gain": bool(layout_gain),
              "seconds": round(time.time() - t0, 1),
              "dataset": {k: dataset.meta.get(k) for k in ("source", "count", "tile_px")}}
     if up is None:

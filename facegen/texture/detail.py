@@ -58,7 +58,11 @@ class DetailConfig:
     holds what a real map shrunk to the grid holds; 2: one decoded from parameter maps at half
     the grid, as the skin-parameter generator's are, whose finest grid-px content is missing too).
     The bands reach up to ``scale * source_scale`` output px, so the synthesizer draws what the
-    input cannot hold at every scale it lacks."""
+    input cannot hold at every scale it lacks.
+    layout_gain: the layout map is a per-texel linear function of the input's colour (a + B x,
+    B 3 x 3) instead of one mean: how sharp a lip outline or a lid line is depends on that map's
+    own contrast, which one mean over the training maps gets right only on average (too strong
+    on a low-contrast map: a dark ring around pale lips)."""
 
     grid: tuple[int, int] = (128, 256)
     scale: int = 8
@@ -66,6 +70,7 @@ class DetailConfig:
     variants: int = 4
     source_scale: int = 1
     regions: tuple[str, ...] = ()
+    layout_gain: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "grid", tuple(int(v) for v in self.grid))
@@ -95,6 +100,8 @@ class DetailConfig:
             d["regions"] = list(self.regions)
         else:
             del d["regions"]
+        if not self.layout_gain:  # configs written before it existed stay byte-identical
+            del d["layout_gain"]
         return d
 
 
@@ -158,7 +165,8 @@ class DetailModel:
 
     def __init__(self, cfg: DetailConfig, tiles: np.ndarray, alpha: np.ndarray, beta: np.ndarray, colour: np.ndarray,
                  quantiles: np.ndarray, mean_hair: float, layout_index: np.ndarray | None = None,
-                 layout_values: np.ndarray | None = None, region_weights: np.ndarray | None = None):
+                 layout_values: np.ndarray | None = None, region_weights: np.ndarray | None = None,
+                 layout_gain: np.ndarray | None = None):
         self.cfg = cfg
         self.tiles = np.asarray(tiles, np.float32)            # (B, V, T, T); with regions (R, B, V, T, T)
         self.alpha = np.asarray(alpha, np.float32)            # (B, h, w) channel-mean energy at hair 0
@@ -172,6 +180,8 @@ class DetailModel:
         # bicubic base only: the training maps' mean detail at the texels where it is largest
         self.layout_index = None if layout_index is None else np.asarray(layout_index, np.int64)
         self.layout_values = None if layout_values is None else np.asarray(layout_values, np.float32)
+        # (K, 3, 3) with cfg.layout_gain: the layout at texel k is layout_values[k] + gain[k] @ input colour
+        self.layout_gain = None if layout_gain is None else np.asarray(layout_gain, np.float32)
 
     def tensors(self) -> dict:
         return {"tiles": torch.from_numpy(self.tiles).half(), "alpha": torch.from_numpy(self.alpha),
@@ -180,7 +190,8 @@ class DetailModel:
                 **({} if self.region_weights is None else {"region_weights": torch.from_numpy(self.region_weights)}),
                 **({} if self.layout_index is None else {
                     "layout_index": torch.from_numpy(self.layout_index.astype(np.int32)),
-                    "layout_values": torch.from_numpy(self.layout_values).half()})}
+                    "layout_values": torch.from_numpy(self.layout_values).half()}),
+                **({} if self.layout_gain is None else {"layout_gain": torch.from_numpy(self.layout_gain).half()})}
 
     @classmethod
     def from_tensors(cls, cfg: DetailConfig, t: dict, path=None) -> DetailModel:
@@ -194,9 +205,14 @@ class DetailModel:
                 got = tuple(t[k].shape) if k in t else None
                 raise BadInputError(f"tensor {k} is {got}, config.json implies {shape}", path=path, key=k)
         layout = (t["layout_index"].numpy(), t["layout_values"].float().numpy()) if "layout_index" in t else (None, None)
+        if cfg.layout_gain and ("layout_gain" not in t or layout[0] is None
+                                or tuple(t["layout_gain"].shape) != (len(layout[0]), 3, 3)):
+            raise BadInputError("config.json has layout_gain but the weights hold no (K, 3, 3) layout_gain",
+                                path=path, key="layout_gain")
         return cls(cfg, t["tiles"].float().numpy(), t["alpha"].numpy(), t["beta"].numpy(), t["colour"].numpy(),
                    t["quantiles"].numpy(),
-                   float(t["mean_hair"][0]), *layout, region_weights=t["region_weights"].numpy() if r else None)
+                   float(t["mean_hair"][0]), *layout, region_weights=t["region_weights"].numpy() if r else None,
+                   layout_gain=t["layout_gain"].float().numpy() if cfg.layout_gain else None)
 
     def amplitude(self, hair: np.ndarray | None, size: tuple[int, int]) -> torch.Tensor:
         """(B, H, W) float32 amplitudes at the output size for a hair map (h, w) (or None: the mean)."""
@@ -255,9 +271,18 @@ class DetailModel:
         return out.clamp_(0.0, 1.0).numpy()
 
 
+def apply_layout(up: np.ndarray, index: np.ndarray, values: np.ndarray, gain: np.ndarray | None) -> np.ndarray:
+    """(H, W, 3) bicubic upsampled sRGB plus the layout map: ``values`` (K, 3) at the flat texels
+    ``index``, plus ``gain`` (K, 3, 3) times the texel's own colour when there is a gain."""
+    flat = np.array(up, np.float32).reshape(-1, 3)
+    add = values if gain is None else values + np.einsum("kij,kj->ki", gain, np.clip(flat[index], 0, 1))
+    flat[index] += add
+    return flat.reshape(up.shape)
+
+
 def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray | None = None, seed: int = 0,
                scale: int = 8, layout_fraction: float = 0.08, source_scale: int = 1, template=None,
-               progress: bool = True) -> DetailModel:
+               layout_gain: bool = False, progress: bool = True) -> DetailModel:
     """Fit a :class:`DetailModel` to the first ``maps`` full-size maps of an albedo set.
 
     ``upscaler`` None: the base is bicubic upsampling plus the layout map (the maps' mean of
@@ -269,6 +294,10 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
 
     ``source_scale`` (bicubic base only): the input holds only what the map shrunk that much
     further holds (:func:`source_input`; DetailConfig.source_scale).
+
+    ``layout_gain`` (bicubic base only): the layout map is a per-texel linear function of the
+    input's colour, fitted by ridge regression over the same maps (DetailConfig.layout_gain);
+    the texels kept are those where the mean plus what the colour explains is largest.
 
     ``template``: region-aware noise. Each of the layout's regions (face, lips, eyes, scalp,
     neck: masks.full_region_masks) gets its own tiles, shaped to the power spectrum of that
@@ -294,8 +323,10 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
 
         regions = FULL_REGIONS
         full_masks = full_region_masks(template, full)
+    if layout_gain and upscaler is not None:
+        raise BadInputError("layout_gain needs the bicubic base (no upscaler)", key="layout_gain")
     cfg = DetailConfig(grid=(full // s, 2 * full // s), scale=s, source_scale=source_scale, regions=regions,
-                       variants=2 if regions else 4)
+                       variants=2 if regions else 4, layout_gain=layout_gain)
     region_grid = None
     if regions:
         region_grid = _region_grid(full_masks, regions, cfg.grid, s)
@@ -309,12 +340,11 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
     samples = []
     hair_grids: list = []  # each map's hair opacity on the grid, for the energy calibration
     rng = np.random.default_rng([seed, 11])
-    layout, layout_index, layout_values = None, None, None
+    layout, layout_index, layout_values, gain = None, None, None, None
     if upscaler is None:
-        layout_index, layout_values = _layout_map(dataset, n, s, layout_fraction, progress, source_scale)
-        layout = np.zeros((full * 2 * full, 3), np.float32)
-        layout[layout_index] = layout_values
-        layout = layout.reshape(full, 2 * full, 3)
+        layout_index, layout_values, gain = _layout_map(dataset, n, s, layout_fraction, progress, source_scale,
+                                                        layout_gain)
+        layout = (layout_index, layout_values, gain)
     for j in tqdm(range(n), desc="fitting detail", unit="map", disable=not progress):
         hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
         t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
@@ -323,7 +353,7 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
             base = bicubic_up(low, s) if upscaler is None else upscale_tiled(upscaler, low, tile=256)
             up = base.clamp(0, 1)[0].permute(1, 2, 0).numpy()
         if layout is not None:
-            up = up + layout
+            up = apply_layout(up, *layout)
         bands = _band_split(hr - up, cfg.sigmas)
         e3 = np.stack([(b ** 2).reshape(cfg.grid[0], s, cfg.grid[1], s, 3).mean((1, 3)).transpose(2, 0, 1)
                        for b in bands])  # (B, 3, h, w)
@@ -373,7 +403,7 @@ def fit_detail(dataset, upscaler=None, *, maps: int = 32, hair_maps: np.ndarray 
     else:
         tiles = band_tiles(cfg, band_energy, gauss_q, real_q, seed)
     model = DetailModel(cfg, tiles, alpha, beta, colour, real_q, float(mean_h.mean()), layout_index, layout_values,
-                        region_weights=region_grid)
+                        region_weights=region_grid, layout_gain=gain)
     _calibrate(model, dataset, n, s, upscaler, layout, hair_grids, source_scale)
     return model
 
@@ -448,7 +478,7 @@ def _calibrate(model: DetailModel, dataset, n: int, s: int, upscaler, layout, ha
             base = bicubic_up(low, s) if upscaler is None else upscale_tiled(upscaler, low, tile=256)
             up = base.clamp(0, 1)[0].permute(1, 2, 0).numpy()
         if layout is not None:
-            up = np.clip(up + layout, 0, 1)
+            up = np.clip(apply_layout(up, *layout), 0, 1)
         bases.append(up)
         real.append([float(np.square(b).mean()) for b in _band_split(hr, sig)])
     target = np.mean(real, 0)
@@ -464,24 +494,44 @@ def _calibrate(model: DetailModel, dataset, n: int, s: int, upscaler, layout, ha
     model.band_gains = tuple(round(float(g), 4) for g in total)
 
 
-def _layout_map(dataset, n: int, s: int, fraction: float, progress: bool, source_scale: int = 1):
-    """(flat index (K,), sRGB values (K, 3)) of the mean of real - bicubic(shrunk) over n maps,
-    at the ``fraction`` of texels where its magnitude is largest."""
+LAYOUT_RIDGE = 1e-3  # (sRGB units)^2 added to each texel's input covariance in the layout_gain fit
+
+
+def _layout_map(dataset, n: int, s: int, fraction: float, progress: bool, source_scale: int = 1,
+                gain: bool = False):
+    """(flat index (K,), sRGB values (K, 3), gain (K, 3, 3) or None) of the layout map over n maps:
+    the mean of real - bicubic(input), or with ``gain`` its ridge regression on the bicubic
+    input's colour (values = mean residual - gain @ mean input), at the ``fraction`` of texels
+    where the mean (plus what the colour explains) is largest."""
     from tqdm import tqdm
 
     from .upscaler import bicubic_up
 
-    acc = None
+    sr = su = sru = suu = None
     for j in tqdm(range(n), desc="layout detail", unit="map", disable=not progress):
         hr = dataset.image(j, linear=False).astype(np.float32) / 255.0
         t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
         with torch.no_grad():
             bi = bicubic_up(source_input(t, s, source_scale), s).clamp(0, 1)[0].permute(1, 2, 0).numpy()
-        acc = hr - bi if acc is None else acc + (hr - bi)
-    mean = (acc / n).reshape(-1, 3)
+        r, u = (hr - bi).reshape(-1, 3).astype(np.float64), bi.reshape(-1, 3).astype(np.float64)
+        sr = r if sr is None else sr + r
+        if gain:
+            su = u if su is None else su + u
+            sru = np.einsum("pi,pj->pij", r, u) + (0 if sru is None else sru)
+            suu = np.einsum("pi,pj->pij", u, u) + (0 if suu is None else suu)
+    mean = sr / n
+    score = (mean ** 2).sum(1)
+    if gain:
+        mu = su / n
+        cuu = suu / n - np.einsum("pi,pj->pij", mu, mu)
+        b = (sru / n - np.einsum("pi,pj->pij", mean, mu)) @ np.linalg.inv(cuu + LAYOUT_RIDGE * np.eye(3))
+        score = score + np.einsum("pij,pjk,pik->p", b, cuu, b)  # + the variance the colour explains
     k = max(1, int(round(fraction * len(mean))))
-    index = np.sort(np.argpartition(-(mean ** 2).sum(1), k - 1)[:k])
-    return index, mean[index]
+    index = np.sort(np.argpartition(-score, k - 1)[:k])
+    if not gain:
+        return index, mean[index].astype(np.float32), None
+    b = b[index]
+    return index, (mean[index] - np.einsum("kij,kj->ki", b, mu[index])).astype(np.float32), b.astype(np.float32)
 
 
 class BicubicDetail:
@@ -500,6 +550,8 @@ class BicubicDetail:
         layout = torch.zeros(h * w, 3)
         layout[torch.from_numpy(detail.layout_index)] = torch.from_numpy(detail.layout_values)
         self.layout = layout.reshape(h, w, 3).permute(2, 0, 1)[None]
+        self.index = torch.from_numpy(detail.layout_index)
+        self.gain = None if detail.layout_gain is None else torch.from_numpy(detail.layout_gain)
 
     def upscale(self, x: torch.Tensor) -> torch.Tensor:
         """(1, 3, h, w) sRGB in [0, 1] -> (1, 3, 8h, 8w): bicubic + the layout map (no detail yet)."""
@@ -509,7 +561,13 @@ class BicubicDetail:
         if tuple(y.shape[2:]) != tuple(self.layout.shape[2:]):
             raise BadInputError(f"the layout map is for {self.layout.shape[3]}x{self.layout.shape[2]} atlases, got "
                                 f"{y.shape[3]}x{y.shape[2]}", key="size")
-        return y + self.layout
+        if self.gain is None:
+            return y + self.layout
+        flat = y[0].reshape(3, -1)
+        own = torch.einsum("kij,jk->ik", self.gain, flat[:, self.index].clamp(0, 1))  # as fitted: on clamped bicubic
+        flat = flat + self.layout[0].reshape(3, -1)
+        flat[:, self.index] += own
+        return flat.reshape(1, *y.shape[1:])
 
 
 @dataclass(frozen=True)

@@ -89,6 +89,16 @@ class GanConfig:
                       where the maps have it (hairline, brows, lips) and no mid-scale blotches
                       where they have none.
     low_sigma:        the blur (texels at ``height``) that splits low from high frequencies
+    coef_bank:        N > 0 (needs low_rank): the low-rank coefficients come from a kernel density
+                      estimate over the N training maps' own coefficients instead of an affine
+                      layer of w: coef = sqrt(1 - h^2) c_j + h eps, j and eps from z (so item i still
+                      depends on (seed, i) only), h = ``coef_bandwidth``; mean 0 and covariance I as
+                      the training maps' by construction. The coefficients then replace z's first
+                      K entries before the mapping network, so the synthesis is conditioned on them.
+                      Adversarial training at this budget left the GAN's own coefficient head off
+                      the maps' joint distribution (the atlas Fréchet distance 2.5x the floor with
+                      its moments whitened; this prior's 0.9x, h = 0.3, on the same synthesis network)
+    coef_bandwidth:   h in (0, 1): how far from a training map's coefficients a draw lies
     fill_outside:     "skin-params": decoded texels off the UV islands get the map's mean island
                       colour, as the painter's and the kit's maps have them (the generator's own
                       values there are never trained against anything that matters and showed as
@@ -113,6 +123,8 @@ class GanConfig:
     low_rank: int = 0
     low_sigma: float = 2.0
     fill_outside: bool = False
+    coef_bank: int = 0
+    coef_bandwidth: float = 0.3
 
     def __post_init__(self):
         if self.fill_outside and self.output != "skin-params":
@@ -120,6 +132,11 @@ class GanConfig:
         if self.low_rank < 0 or (self.low_rank and not self.mean_base) or self.low_sigma <= 0:
             raise BadInputError(f"low_rank must be >= 0 and needs mean_base, low_sigma > 0; got {self.low_rank}, "
                                 f"{self.low_sigma}", key="low_rank")
+        if self.coef_bank < 0 or (self.coef_bank and not self.low_rank) or not 0 < self.coef_bandwidth < 1:
+            raise BadInputError(f"coef_bank must be >= 0 and needs low_rank, coef_bandwidth in (0, 1); got "
+                                f"{self.coef_bank}, {self.coef_bandwidth}", key="coef_bank")
+        if self.coef_bank and self.z_dim <= self.low_rank:
+            raise BadInputError(f"coef_bank needs z_dim > low_rank ({self.low_rank}), got {self.z_dim}", key="z_dim")
         if self.param_range is not None and not isinstance(self.param_range, ParamRange):
             object.__setattr__(self, "param_range", ParamRange.from_json(self.param_range))
         if self.param_range is not None and self.output != "skin-params":
@@ -166,10 +183,12 @@ class GanConfig:
     def to_json(self) -> dict:
         """The JSON of config.json's "gan"; ``param_range`` and ``low_rank`` only when set, so that a config
         without it (and a run's saved architecture, which resuming compares) stays as it was."""
-        optional = ("param_range", "low_rank", "low_sigma", "fill_outside")
+        optional = ("param_range", "low_rank", "low_sigma", "fill_outside", "coef_bank", "coef_bandwidth")
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in optional}
         if self.low_rank:
             out["low_rank"], out["low_sigma"] = self.low_rank, self.low_sigma
+        if self.coef_bank:
+            out["coef_bank"], out["coef_bandwidth"] = self.coef_bank, self.coef_bandwidth
         if self.fill_outside:
             out["fill_outside"] = True
         if self.param_range is not None:
@@ -397,6 +416,9 @@ class Generator(nn.Module):
             # Identity while training; set on the exported generator (calibrate_coefficients).
             self.register_buffer("coef_shift", torch.zeros(cfg.low_rank))
             self.register_buffer("coef_matrix", torch.eye(cfg.low_rank))
+        if cfg.coef_bank:
+            # the training maps' own coefficients (set when training starts, low_rank_coefficients)
+            self.register_buffer("coef_values", torch.zeros(cfg.coef_bank, cfg.low_rank))
 
     def decode(self, x: torch.Tensor) -> torch.Tensor:
         """Generator output -> sRGB-encoded colour (N, 3, out_height, out_width) in [-1, 1]."""
@@ -424,8 +446,26 @@ class Generator(nn.Module):
         per_item = [[torch.randn(1, 1, h, w, generator=g) for h, w in self.noise_shapes()] for g in generators]
         return [torch.cat([items[k] for items in per_item]) for k in range(len(self.noise_shapes()))]
 
-    def synthesis(self, ws, noise=None):
-        """ws: (N, num_ws, w_dim); noise: list of (N, 1, H, W) per layer, 'const' or None (random)."""
+    def prior_coefficients(self, z: torch.Tensor) -> torch.Tensor | None:
+        """(N, K) low-rank coefficients of latents z from the training maps' kernel density
+        (``coef_bank``; None without one): map j = the quantile of z[:, K] among the N maps, the
+        offset z[:, :K]. Elementwise in the batch (item i depends on its own z only)."""
+        if not self.cfg.coef_bank:
+            return None
+        k, h = self.cfg.low_rank, self.cfg.coef_bandwidth
+        j = (torch.special.ndtr(z[:, k].double()) * self.cfg.coef_bank).long().clamp(0, self.cfg.coef_bank - 1)
+        return math.sqrt(1 - h * h) * self.coef_values[j] + h * z[:, :k]
+
+    def latent_input(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(mapping input, coefficients): with a coefficient bank the coefficients replace z's
+        first K entries, so w (and the synthesis) knows the low-rank base it adds to."""
+        coef = self.prior_coefficients(z)
+        return (z if coef is None else torch.cat([coef, z[:, self.cfg.low_rank:]], 1)), coef
+
+    def synthesis(self, ws, noise=None, coef: torch.Tensor | None = None):
+        """ws: (N, num_ws, w_dim); noise: list of (N, 1, H, W) per layer, 'const' or None (random);
+        coef: (N, K) low-rank coefficients (a coefficient bank's, :meth:`latent_input`; None: the
+        affine layer of w's)."""
         x = img = None
         layer = 0
         w_index = 0
@@ -435,7 +475,8 @@ class Generator(nn.Module):
             layer += b.num_conv
             w_index += b.num_conv
         if self.cfg.low_rank:
-            coef = (self.coef(ws[:, 0]) - self.coef_shift) @ self.coef_matrix
+            if coef is None:
+                coef = (self.coef(ws[:, 0]) - self.coef_shift) @ self.coef_matrix
             high = self.hp_bound * torch.tanh((img - blur(img, self.cfg.low_sigma)) / self.hp_bound)
             img = high + self.base + torch.einsum("nk,kchw->nchw", coef, self.basis)
         elif self.cfg.mean_base:
@@ -448,8 +489,9 @@ class Generator(nn.Module):
         """z: (N, z_dim) -> (N, 3, height, width)."""
         if z.ndim != 2 or z.shape[1] != self.cfg.z_dim:
             raise ValueError(f"expected z of shape (N, {self.cfg.z_dim}), got {tuple(z.shape)}")
+        z, coef = self.latent_input(z)
         ws = self.mapping(z, psi, update_avg_beta)
-        return self.synthesis(ws, noise)
+        return self.synthesis(ws, noise, coef)
 
 
 def blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -490,6 +532,16 @@ def high_pass_bound(maps: np.ndarray, sigma: float) -> torch.Tensor:
         x = torch.from_numpy(np.asarray(maps, np.float32))
         high = x - blur(x, sigma)
     return (HP_BOUND * high.double().square().mean(0).sqrt()).clamp(min=HP_FLOOR).float()
+
+
+def low_rank_coefficients(maps: np.ndarray, basis: torch.Tensor, sigma: float) -> torch.Tensor:
+    """(N, K): each of ``maps`` (N, C, H, W)' coefficients on a :func:`low_rank_basis` of them
+    (least squares on the maps blurred by sigma, about their mean): mean 0, covariance I."""
+    with torch.no_grad():
+        low = blur(torch.from_numpy(np.asarray(maps, np.float32)), sigma).double()
+        flat = (low - low.mean(0, keepdim=True)).reshape(len(low), -1)
+        b = basis.reshape(len(basis), -1).double()
+        return torch.linalg.solve(b @ b.T, b @ flat.T).T.float()
 
 
 def low_rank_basis(maps: np.ndarray, k: int, sigma: float) -> torch.Tensor:

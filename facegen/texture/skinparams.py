@@ -554,9 +554,13 @@ def fit_params(image: np.ndarray, template: Template, *, max_hair_texels: int = 
     # 4. the residual, against the decoder's own colour (its interpolation included).
     params[3:6] = 0.0
     model = decode_numpy(params, masks.inside)
-    params[3:6] = np.cbrt(np.clip((img - model).transpose(2, 0, 1) / RESIDUAL, -1, 1))
-    if smooth > 0:  # the residual's texel-to-texel noise too (cubed, it is small in colour but not in value)
-        params[3:6] = ndimage.gaussian_filter(params[3:6], sigma=(0, sigma, sigma), mode="nearest")
+    res = np.clip((img - model).transpose(2, 0, 1) / RESIDUAL, -1, 1)
+    if smooth > 0:
+        # the residual's texel-to-texel noise too, smoothed in colour (linear) units: smoothed in
+        # its cube root, as up to fit version 3, peaks lost colour once cubed (the lips 2.5 a* less
+        # red when decoded, the colour smoothing keeps a neighbourhood's mean: 1.5 less)
+        res = ndimage.gaussian_filter(res, sigma=(0, sigma, sigma), mode="nearest")
+    params[3:6] = np.cbrt(res)
     return params
 
 
@@ -622,7 +626,7 @@ def gamut_report(images: np.ndarray, template: Template, max_texels: int = 4000,
 # --------------------------------------------------------------------------------------------
 # Training stacks of an albedo set
 
-FIT_VERSION = 3  # 2: cubed residual; 3: smoothed (SMOOTH)
+FIT_VERSION = 4  # 2: cubed residual; 3: smoothed (SMOOTH); 4: the residual smoothed in colour units
 SMOOTH = 0.8
 
 

@@ -41,6 +41,7 @@ from .gan import (
     high_pass_bound,
     item_inputs,
     low_rank_basis,
+    low_rank_coefficients,
 )
 
 KIND = "texture-gan"
@@ -122,7 +123,7 @@ def _mapping_mixed(G: Generator, z: torch.Tensor, gen: torch.Generator, prob: fl
     ws = G.mapping(z, update_avg_beta=0.995)
     if prob > 0 and torch.rand((), generator=gen) < prob:
         cutoff = int(torch.randint(1, G.num_ws, (), generator=gen))
-        ws2 = G.mapping(torch.randn(z.shape, generator=gen))
+        ws2 = G.mapping(G.latent_input(torch.randn(z.shape, generator=gen))[0])
         ws = torch.cat([ws[:, :cutoff], ws2[:, cutoff:]], 1)
     return ws
 
@@ -158,8 +159,8 @@ def g_step(s: _State, cfg: GanTrainConfig) -> dict:
     """One generator update, then the EMA."""
     p = s.ada.p if cfg.ada else 0.0
     s.D.requires_grad_(False)
-    z = torch.randn(cfg.batch_size, s.G.cfg.z_dim, generator=s.gen)
-    fake = s.G.synthesis(_mapping_mixed(s.G, z, s.gen, cfg.style_mixing))
+    z, coef = s.G.latent_input(torch.randn(cfg.batch_size, s.G.cfg.z_dim, generator=s.gen))
+    fake = s.G.synthesis(_mapping_mixed(s.G, z, s.gen, cfg.style_mixing), coef=coef)
     loss = F.softplus(-s.D(augment(fake, p, s.gen))).mean()
     s.opt_g.zero_grad(set_to_none=True)
     loss.backward()
@@ -198,7 +199,7 @@ def save(out: Path, s: _State, arch: GanConfig, cfg: GanTrainConfig, data_meta: 
     """The EMA generator as the model (a low-rank one with its coefficients calibrated:
     gan.calibrate_coefficients), then the full training state (uncalibrated)."""
     model, config = s.G_ema, model_config(arch, cfg, data_meta, s)
-    if arch.low_rank:
+    if arch.low_rank and not arch.coef_bank:  # (a coefficient bank's draws have the maps' moments already)
         model = copy.deepcopy(s.G_ema)
         config["coefficient_calibration"] = calibrate_coefficients(model, seed=cfg.seed)
     save_checkpoint(out, model.state_dict(), config)
@@ -308,6 +309,13 @@ def train_texture_gan(data, out, arch: GanConfig = GanConfig(), cfg: GanTrainCon
             for g in (s.G, s.G_ema):
                 g.basis.copy_(basis)
                 g.hp_bound.copy_(bound)
+            if arch.coef_bank:
+                if arch.coef_bank != len(maps):
+                    raise BadInputError(f"coef_bank is {arch.coef_bank}, the data has {len(maps)} maps",
+                                        path=dataset.path, key="coef_bank")
+                coefs = low_rank_coefficients(maps, basis, arch.low_sigma)
+                for g in (s.G, s.G_ema):
+                    g.coef_values.copy_(coefs)
         if params:
             for g in (s.G, s.G_ema):
                 g.inside.copy_(inside)
