@@ -83,11 +83,11 @@ def crops_picture(rows: dict, boxes: dict, path) -> None:
         row = np.full((CROP, label_w + len(tiles) * (CROP + gap), 3), 255, np.uint8)
         for k, t in enumerate(tiles):
             row[:, label_w + k * (CROP + gap): label_w + k * (CROP + gap) + CROP] = t
-        row = draw_text(row, name, 6, CROP // 2 - 8, 14, color=(0, 0, 0))
+        row = draw_text(row, name, 6, CROP // 2 + 5, 14, color=(0, 0, 0))  # (y is the text's baseline)
         lines += [row, np.full((gap, row.shape[1], 3), 255, np.uint8)]
     head = np.full((24, lines[0].shape[1], 3), 255, np.uint8)
     for k, n in enumerate(boxes):
-        head = draw_text(head, n, label_w + k * (CROP + gap) + 4, 4, 14, color=(0, 0, 0))
+        head = draw_text(head, n, label_w + k * (CROP + gap) + 4, 18, 14, color=(0, 0, 0))
     write_image(path, np.concatenate([head] + lines[:-1]))
 
 
