@@ -12,7 +12,7 @@ import torch
 
 from facegen.core.errors import BadInputError
 from facegen.texture.albedoset import load_albedo_set
-from facegen.texture.detail import BicubicDetail, attach_detail, fit_detail, save_bicubic_detail
+from facegen.texture.detail import BicubicDetail, apply_layout, attach_detail, fit_detail, save_bicubic_detail
 from facegen.texture.evaluate import high_frequency_energy
 from facegen.texture.sample import load_texture_gan, load_upscaler, sample_encoded
 from facegen.texture.upscaler import atlas_downscale, bicubic_up
@@ -115,7 +115,7 @@ def test_source_scale_draws_the_scales_a_coarser_input_lacks(tmp_path):
     hr = data.image(4, linear=False).astype(np.float32) / 255.0  # not fitted on
     t = torch.from_numpy(np.ascontiguousarray(hr.transpose(2, 0, 1)))[None]
     base = bicubic_up(source_input(t, 8, 2), 8).clamp(0, 1)[0].permute(1, 2, 0).numpy()
-    base = base + BicubicDetail(model).layout[0].permute(1, 2, 0).numpy()
+    base = apply_layout(base, model.layout_index, model.layout_values, model.layout_gain)
     assert mid_energy(base) < 0.3 * mid_energy(hr)
     out = model.synthesize(np.clip(base, 0, 1), 0, 0)
     assert 0.6 < mid_energy(out) / mid_energy(hr) < 1.6

@@ -546,28 +546,19 @@ class BicubicDetail:
             raise BadInputError("this detail model was fitted on an upscaler's output, not on bicubic", key="detail")
         self.detail = detail
         self.cfg = _ScaleOnly(detail.cfg.scale)
-        h, w = detail.cfg.grid[0] * detail.cfg.scale, detail.cfg.grid[1] * detail.cfg.scale
-        layout = torch.zeros(h * w, 3)
-        layout[torch.from_numpy(detail.layout_index)] = torch.from_numpy(detail.layout_values)
-        self.layout = layout.reshape(h, w, 3).permute(2, 0, 1)[None]
-        self.index = torch.from_numpy(detail.layout_index)
-        self.gain = None if detail.layout_gain is None else torch.from_numpy(detail.layout_gain)
+        self.size = (detail.cfg.grid[0] * detail.cfg.scale, detail.cfg.grid[1] * detail.cfg.scale)
 
     def upscale(self, x: torch.Tensor) -> torch.Tensor:
         """(1, 3, h, w) sRGB in [0, 1] -> (1, 3, 8h, 8w): bicubic + the layout map (no detail yet)."""
         from .upscaler import bicubic_up
 
         y = bicubic_up(x, self.cfg.scale)
-        if tuple(y.shape[2:]) != tuple(self.layout.shape[2:]):
-            raise BadInputError(f"the layout map is for {self.layout.shape[3]}x{self.layout.shape[2]} atlases, got "
+        if tuple(y.shape[2:]) != self.size:
+            raise BadInputError(f"the layout map is for {self.size[1]}x{self.size[0]} atlases, got "
                                 f"{y.shape[3]}x{y.shape[2]}", key="size")
-        if self.gain is None:
-            return y + self.layout
-        flat = y[0].reshape(3, -1)
-        own = torch.einsum("kij,jk->ik", self.gain, flat[:, self.index].clamp(0, 1))  # as fitted: on clamped bicubic
-        flat = flat + self.layout[0].reshape(3, -1)
-        flat[:, self.index] += own
-        return flat.reshape(1, *y.shape[1:])
+        d = self.detail
+        out = apply_layout(y[0].permute(1, 2, 0).numpy(), d.layout_index, d.layout_values, d.layout_gain)
+        return torch.from_numpy(out).permute(2, 0, 1)[None]
 
 
 @dataclass(frozen=True)
